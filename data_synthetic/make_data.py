@@ -1,0 +1,154 @@
+"""Regenerate the synthetic "measured" dilatometry data of data_synthetic/ (seeded, rerunnable).
+
+    python data_synthetic/make_data.py [--n 300] [--quick]
+
+What it does (PHYSICS.md sections 1, 2 and 6):
+
+* regular Cu sample: a 0-63 µm-like powder (lognormal by number in diameter, median 35 µm,
+  sigma 0.35, truncated to 15-63 µm; the fines below 15 µm are left out so that N ~ 300
+  particles span the cell), N = 300, green density 0.64, packing seed 1001;
+* porous Cu sample: the same powder (300 particles, packing seed 2001) compacted with
+  10 vol % NaCl-like formers (uniform 40-63 µm diameter) to a green density of 0.64, the
+  formers then removed (metal density ~0.58);
+* each sample is sintered with the engine (one ``simulate_batch`` per sample) under its
+  schedules, and the relative density (plus axial/radial log strains) is sampled at
+  80 equally spaced times with Gaussian noise (sigma 0.002 in density, 0.0007 in strain).
+
+Ground truth: Cu handbook values (gamma_s 1.72 J/m^2, psi 146 deg, Q_b 105 kJ/mol, eta 0.01)
+except Delta_ref: with grain-boundary diffusion alone the handbook Delta_b(1323 K) = 2.37e-28
+m^6/J/s needs ~40 h to reach 0.85 for this powder (time scales as R^4), so the ground truth
+uses Delta_ref = 25 x handbook = 5.9e-27 m^6/J/s at T_ref = 1323 K, which takes the regular
+sample to ~0.8-0.85 by the end of the 1 h hold. The truth is written to ground_truth.json,
+which the fitter never reads.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import pathlib
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+from jaxsinter.packing import generate_packing, generate_porous_packing  # noqa: E402
+from jaxsinter.params import COPPER, delta_b, make_params  # noqa: E402
+from jaxsinter.schedule import from_segments, isothermal  # noqa: E402
+from jaxsinter.simulate import StopCondition, simulate_batch  # noqa: E402
+from jaxsinter.size_distribution import SizeDistribution  # noqa: E402
+
+T_REF_K = 1323.0
+DELTA_FACTOR = 25.0
+NOISE_DENSITY = 0.002
+NOISE_STRAIN = 0.0007
+N_TIMES = 80
+NOISE_SEED = 7
+SEEDS = {"regular": 1001, "porous": 2001}
+
+POWDER = dict(kind="lognormal", quantity="diameter", median_um=35.0, sigma=0.35, truncate_um=[15.0, 63.0])
+FORMER = dict(kind="uniform", quantity="diameter", low_um=40.0, high_um=63.0)
+
+SCHEDULES = {
+    "ramp5": dict(T_start_K=773.0, segments=[{"ramp_K_per_min": 5.0, "to_K": 1323.0}, {"hold_s": 3600.0}]),
+    "ramp20": dict(T_start_K=773.0, segments=[{"ramp_K_per_min": 20.0, "to_K": 1323.0}, {"hold_s": 3600.0}]),
+    "iso1323": dict(T_start_K=1323.0, segments=[{"hold_s": 3600.0}]),
+}
+RUNS = {"regular": ["ramp5", "ramp20", "iso1323"], "porous": ["ramp5", "iso1323"]}
+
+
+def dist_from_dict(d: dict) -> SizeDistribution:
+    d = dict(d)
+    kind = d.pop("kind")
+    if kind == "lognormal":
+        return SizeDistribution.lognormal(d["median_um"], d["sigma"], quantity=d["quantity"],
+                                          truncate_um=d.get("truncate_um"))
+    if kind == "uniform":
+        return SizeDistribution.uniform(d["low_um"], d["high_um"], quantity=d["quantity"])
+    raise ValueError(kind)
+
+
+def schedule_of(spec: dict):
+    segs = spec["segments"]
+    if len(segs) == 1 and "hold_s" in segs[0]:
+        return isothermal(spec["T_start_K"], segs[0]["hold_s"])
+    return from_segments(spec["T_start_K"], segs)
+
+
+def truth_params():
+    log_d = float(np.log(DELTA_FACTOR * float(delta_b(T_REF_K, COPPER.delta_D0b, COPPER.Q_b, COPPER.omega))))
+    p = make_params(gamma_s=COPPER.gamma_s, log_delta_ref=log_d, Q_b=COPPER.Q_b,
+                    psi_rad=np.deg2rad(COPPER.psi_deg), eta=0.01, T_ref_K=T_REF_K)
+    return p, log_d
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, default=300, help="powder particles per sample (default 300)")
+    ap.add_argument("--out", default=str(HERE), help="output folder (default: data_synthetic/)")
+    args = ap.parse_args(argv)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    params, log_d = truth_params()
+    rng = np.random.default_rng(NOISE_SEED)
+    powder = dist_from_dict(POWDER)
+    truth = dict(log_delta_ref=log_d, delta_ref_m6_per_J_s=float(np.exp(log_d)), Q_b_J_per_mol=COPPER.Q_b,
+                 T_ref_K=T_REF_K, gamma_s_J_m2=COPPER.gamma_s, psi_deg=COPPER.psi_deg, eta=0.01,
+                 delta_factor_over_handbook=DELTA_FACTOR, packing_seeds=SEEDS, noise_seed=NOISE_SEED,
+                 noise_sigma_density=NOISE_DENSITY, noise_sigma_strain=NOISE_STRAIN, n_particles=args.n,
+                 samples={})
+    for sample, seed in SEEDS.items():
+        t0 = time.time()
+        if sample == "regular":
+            pk = generate_packing(powder, n=args.n, relative_density=0.64, seed=seed)
+            formers = None
+        else:
+            pk, rep = generate_porous_packing(powder, dist_from_dict(FORMER), 0.10, n_powder=args.n,
+                                              relative_density=0.64, seed=seed)
+            formers = dict(size_distribution=FORMER, volume_fraction=0.10, green_density_with_formers=0.64,
+                           achieved_volume_fraction=rep.former_volume_fraction, n_formers=int(rep.former_radii_m.size))
+        names = RUNS[sample]
+        scheds = [schedule_of(SCHEDULES[n]) for n in names]
+        res = simulate_batch([pk] * len(names), [params] * len(names), scheds, stop=StopCondition())
+        print(f"{sample}: N={pk.n} rho0={pk.relative_density:.4f} steps={[r.n_steps for r in res]} "
+              f"{time.time() - t0:.0f} s", flush=True)
+        runs = []
+        for name, sch, r in zip(names, scheds, res):
+            o = r.observables
+            t = np.linspace(0.0, sch.duration_s, N_TIMES)
+            T = np.asarray(sch.temperature(t))
+            rho = np.interp(t, o["time_s"], o["relative_density"]) + rng.normal(0, NOISE_DENSITY, t.size)
+            ax = np.interp(t, o["time_s"], o["strain_zz"]) + rng.normal(0, NOISE_STRAIN, t.size)
+            rad = np.interp(t, o["time_s"], 0.5 * (o["strain_xx"] + o["strain_yy"])) + rng.normal(0, NOISE_STRAIN, t.size)
+            fname = f"{sample}_{name}.csv"
+            with open(out / fname, "w", newline="") as f:
+                w = csv.writer(f)
+                w.writerow(["time_s", "temperature_K", "relative_density", "strain_axial", "strain_radial"])
+                for row in zip(t, T, rho, ax, rad):
+                    w.writerow([f"{row[0]:.3f}", f"{row[1]:.3f}", f"{row[2]:.6f}", f"{row[3]:.6f}", f"{row[4]:.6f}"])
+            runs.append(dict(name=name, csv=fname, schedule=SCHEDULES[name]))
+            truth["samples"].setdefault(sample, {})[name] = dict(
+                final_density_noise_free=float(o["relative_density"][-1]), n_steps=r.n_steps,
+                theta_end_m6_per_J=float(o["theta"][-1]))
+        side = dict(sample=sample, material="Cu", description=(
+            "regular Cu powder compact" if formers is None else
+            "porous Cu: powder compacted with 10 vol % NaCl pore formers, formers dissolved"),
+            size_distribution=POWDER, n_particles=int(pk.n), initial_relative_density=float(pk.relative_density),
+            formers=formers, density_uncertainty=NOISE_DENSITY, runs=runs,
+            columns=dict(time_s="s", temperature_K="K (sample thermocouple)", relative_density="1",
+                         strain_axial="1 (log strain)", strain_radial="1 (log strain)"))
+        with open(out / f"{sample}.json", "w") as f:
+            json.dump(side, f, indent=2)
+    with open(out / "ground_truth.json", "w") as f:
+        json.dump(truth, f, indent=2)
+
+
+if __name__ == "__main__":
+    main()

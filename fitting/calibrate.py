@@ -1,0 +1,685 @@
+"""Calibration of (ln Delta_ref, Q_b [, alpha, tau]) on measured densification curves.
+
+Loss: sum over runs and measured times of (rho_model - rho_meas)^2 (density residuals; strains
+optional), rho_model from the Theta-surrogate of :mod:`fitting.model` (exact for the base model,
+so no re-simulation is needed while fitting). Fitted coordinates are scaled: ln Delta_ref (ln
+m^6/J/s, centred at T_ref), Q_b / 1e5 J/mol, alpha / 1e-5 1/K, tau / 100 s.
+
+Optimisation per start: optax Adam (coarse), then Levenberg-Marquardt with the forward-mode
+Jacobian (jax.jacfwd). Multi-start over a grid around the initial guess; the best start wins
+and the report says how many starts reached it.
+
+Uncertainty:
+  * Gauss-Newton covariance s^2 (J^T J)^-1 with s^2 = SSR / (n - p) (standard errors,
+    correlation of ln Delta_ref and Q_b), computed through an SVD with a floor on the singular
+    values so that a non-identifiable direction gives a huge (finite) standard error;
+  * packing realisation: the fitter's master curve is the mean over its own seeds (never the
+    data generator's); each seed is also fitted alone and the seed-to-seed spread reported.
+    ``se_total = sqrt(se_gn^2 + spread^2 (1 + 1/k))`` (k seeds) counts the error of the k-seed
+    mean and one more finite-N realisation (the measured sample, when it is a finite-N
+    simulation as in data_synthetic/); ``se_total_macroscopic = sqrt(se_gn^2 + spread^2/k)``
+    is for a macroscopic real sample.
+  * identifiability: flags (and a ``UserWarning``) when the scaled Jacobian is near rank
+    deficient, a relative standard error exceeds its threshold, or |corr| > 0.999 - e.g. Q_b
+    from a single isothermal curve.
+
+General path for parameters that break the Theta collapse (gamma_s with several materials,
+eta, psi, extra physics in the engine): :func:`engine_residuals_and_jacobian` runs the engine with
+forward-mode tangents (``simulate(..., tangents=...)``) and :func:`engine_gauss_newton` takes
+Levenberg-Marquardt steps with that Jacobian.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from jaxsinter.errors import InputError
+
+from . import model as mdl
+
+IDENTIFIABILITY = dict(rcond=1e-5, max_abs_corr=0.999,
+                       max_rel_se={"Q_b": 0.25, "log_delta_ref": 0.5, "alpha": 1.0, "tau": 1.0})
+
+
+# --------------------------------------------------------------------------------------------
+# parameter vectors
+# --------------------------------------------------------------------------------------------
+def check_names(names):
+    names = tuple(names)
+    for n in names:
+        if n not in mdl.PARAMETERS:
+            raise InputError("fit", n, f"unknown parameter; use some of {sorted(mdl.PARAMETERS)}")
+    if len(set(names)) != len(names) or not names:
+        raise InputError("fit", list(names), "need a non-empty list of distinct parameter names")
+    return names
+
+
+def to_internal(values: dict, names) -> np.ndarray:
+    return np.array([float(values[n]) / mdl.PARAMETERS[n].scale for n in names])
+
+
+def to_physical(x, names, fixed: dict) -> dict:
+    p = dict(fixed)
+    for i, n in enumerate(names):
+        p[n] = x[i] * mdl.PARAMETERS[n].scale
+    return p
+
+
+# --------------------------------------------------------------------------------------------
+# residuals
+# --------------------------------------------------------------------------------------------
+class Problem:
+    """Jitted residual r(x, master), Jacobian and Adam run for fixed runs and fitted names.
+
+    The master curve is an argument (not a constant), so one compilation serves every seed.
+    """
+
+    def __init__(self, runs, names, fixed: dict, T_ref: float, strain_weight: float = 0.0):
+        self.names = check_names(names)
+        self.fixed = dict(fixed)
+        self.T_ref = float(T_ref)
+        self.runs = list(runs)
+        use_strain = strain_weight > 0 and all(r.strain_axial is not None for r in runs)
+        data = [(jnp.asarray(r.time_s), jnp.asarray(r.temperature_K), jnp.asarray(r.relative_density),
+                 None if r.strain_axial is None else jnp.asarray(r.strain_axial),
+                 None if r.strain_radial is None else jnp.asarray(r.strain_radial)) for r in runs]
+        names = self.names
+
+        def residual(x, marr):
+            p = to_physical(x, names, self.fixed)
+            out = []
+            for t, T, rho, ax, rad in data:
+                o = mdl.observe(marr, t, T, p, T_ref, with_strains=use_strain)
+                out.append(o["relative_density"] - rho)
+                if use_strain:
+                    out.append(strain_weight * (o["strain_axial"] - ax))
+                    out.append(strain_weight * (o["strain_radial"] - rad))
+            return jnp.concatenate(out)
+
+        self.residual = jax.jit(residual)
+        self.jacobian = jax.jit(jax.jacfwd(residual))
+        self._adam = {}
+
+    def res_and_jac(self, marr):
+        return lambda x: (np.asarray(self.residual(jnp.asarray(x), marr)), np.asarray(self.jacobian(jnp.asarray(x), marr)))
+
+    def adam(self, x0, marr, steps: int = 150, lr: float = 0.05):
+        """Coarse optax Adam on 0.5 |r|^2 (one compiled lax.scan); returns the best iterate."""
+        if steps not in self._adam:
+            opt = optax.adam(lr)
+            loss = lambda x, m: 0.5 * jnp.sum(self.residual(x, m) ** 2)
+            vg = jax.value_and_grad(loss)
+
+            def run(x0, m):
+                def body(c, _):
+                    x, st, bx, bf = c
+                    f, g = vg(x, m)
+                    better = jnp.isfinite(f) & (f < bf)
+                    bx = jnp.where(better, x, bx)
+                    bf = jnp.where(better, f, bf)
+                    upd, st = opt.update(g, st)
+                    return (optax.apply_updates(x, upd), st, bx, bf), None
+
+                f0 = loss(x0, m)
+                (x, st, bx, bf), _ = jax.lax.scan(body, (x0, opt.init(x0), x0, f0), None, length=steps)
+                return bx, f0, bf
+
+            self._adam[steps] = jax.jit(run)
+        bx, f0, bf = self._adam[steps](jnp.asarray(x0, float), marr)
+        return np.asarray(bx), dict(loss_start=float(f0), loss_end=float(bf), steps=steps)
+
+
+def make_residual_fn(runs, master: mdl.MasterCurve, names, fixed: dict, T_ref: float,
+                     strain_weight: float = 0.0):
+    """r(x): concatenated density residuals (model - measured) of all runs; strains x weight if > 0."""
+    pb = Problem(runs, names, fixed, T_ref, strain_weight)
+    marr = master.arrays()
+    return lambda x: pb.residual(x, marr)
+
+
+# --------------------------------------------------------------------------------------------
+# optimisers
+# --------------------------------------------------------------------------------------------
+def levenberg_marquardt(res_and_jac, x0, max_iter: int = 60, lam0: float = 1e-3, xtol: float = 1e-10,
+                        ftol: float = 1e-14, gtol: float = 1e-12):
+    """Levenberg-Marquardt (Marquardt scaling) minimising 0.5 |r(x)|^2.
+
+    ``res_and_jac(x) -> (r, J)`` as numpy arrays. Returns (x, r, J, info dict).
+    """
+    x = np.asarray(x0, float)
+    r, J = res_and_jac(x)
+    f = 0.5 * float(r @ r)
+    lam = lam0
+    info = dict(iterations=0, evaluations=1, converged=False, reason="max_iter")
+    for it in range(max_iter):
+        g = J.T @ r
+        A = J.T @ J
+        if np.max(np.abs(g)) <= gtol * max(1.0, f):
+            info.update(converged=True, reason="gradient")
+            break
+        d = np.diag(A).copy()
+        d[d <= 0] = 1.0
+        accepted = False
+        for _ in range(30):
+            try:
+                step = -np.linalg.solve(A + lam * np.diag(d), g)
+            except np.linalg.LinAlgError:
+                lam *= 10
+                continue
+            x_new = x + step
+            r_new, J_new = res_and_jac(x_new)
+            info["evaluations"] += 1
+            f_new = 0.5 * float(r_new @ r_new) if np.all(np.isfinite(r_new)) else np.inf
+            if f_new < f:
+                accepted = True
+                break
+            lam *= 10
+        info["iterations"] = it + 1
+        if not accepted:
+            info.update(converged=True, reason="no decrease (at a minimum within precision)")
+            break
+        df = f - f_new
+        x, r, J, f_old, f = x_new, r_new, J_new, f, f_new
+        lam = max(lam / 10, 1e-12)
+        if np.max(np.abs(step)) <= xtol * (1 + np.max(np.abs(x))) or df <= ftol * max(f_old, 1e-300):
+            info.update(converged=True, reason="step" if df > ftol * f_old else "loss")
+            break
+    info.update(loss=f, grad_max=float(np.max(np.abs(J.T @ r))), lam=lam)
+    return x, r, J, info
+
+
+def covariance(J, r, names, rcond_floor: float = 1e-10):
+    """Gauss-Newton covariance in internal coordinates (SVD with floored singular values)."""
+    n, p = J.shape
+    dof = max(n - p, 1)
+    s2 = float(r @ r) / dof
+    U, s, Vt = np.linalg.svd(J, full_matrices=False)
+    smax = s.max() if s.size else 1.0
+    s_f = np.maximum(s, rcond_floor * smax)
+    cov = (Vt.T / s_f**2) @ Vt * s2
+    colnorm = np.linalg.norm(J, axis=0)
+    colnorm[colnorm == 0] = 1.0
+    sn = np.linalg.svd(J / colnorm, compute_uv=False)
+    rcond = float(sn.min() / sn.max()) if sn.max() > 0 else 0.0
+    return cov, s2, rcond
+
+
+def identifiability(names, x, cov, rcond) -> dict:
+    se = np.sqrt(np.diag(cov))
+    flags = []
+    if rcond < IDENTIFIABILITY["rcond"]:
+        flags.append(f"Jacobian nearly rank deficient (reciprocal condition {rcond:.2e} < {IDENTIFIABILITY['rcond']:g})")
+    for i, n in enumerate(names):
+        val = x[i] if n != "log_delta_ref" else 1.0  # ln Delta: SE is already relative
+        thr = IDENTIFIABILITY["max_rel_se"].get(n, 1.0)
+        rel = se[i] / max(abs(val), 1e-300)
+        if n in ("alpha", "tau"):
+            continue  # may legitimately be ~0; covered by the rank/correlation checks
+        if rel > thr:
+            flags.append(f"{n} not identifiable: relative standard error {rel:.3g} > {thr:g}")
+    d = np.sqrt(np.diag(cov))
+    d[d == 0] = 1.0
+    corr = cov / np.outer(d, d)
+    for i in range(len(names)):
+        for j in range(i + 1, len(names)):
+            if abs(corr[i, j]) > IDENTIFIABILITY["max_abs_corr"]:
+                flags.append(f"{names[i]} and {names[j]} are degenerate: correlation {corr[i, j]:+.5f}")
+    not_id = sorted({n for n in names for f in flags if f.startswith(n + " ") or f"and {n}" in f or f"{n} and" in f})
+    if rcond < IDENTIFIABILITY["rcond"] and not not_id:
+        not_id = list(names)
+    return dict(identifiable=not flags, flags=flags, not_identifiable=not_id, rcond=rcond, correlation=corr.tolist())
+
+
+def default_starts(x0, names, n_delta=(0.0, math.log(10.0), -math.log(10.0)), q_rel=(0.0, 0.2, -0.2)):
+    """Grid of starts: ln Delta_ref +- ln 10, Q_b x (1 +- 0.2); other parameters at x0."""
+    starts = []
+    for dl in n_delta if "log_delta_ref" in names else (0.0,):
+        for dq in q_rel if "Q_b" in names else (0.0,):
+            x = np.array(x0, float)
+            if "log_delta_ref" in names:
+                x[names.index("log_delta_ref")] += dl
+            if "Q_b" in names:
+                x[names.index("Q_b")] *= 1.0 + dq
+            starts.append(x)
+    return starts
+
+
+@dataclasses.dataclass
+class FitResult:
+    names: tuple
+    x: np.ndarray  # internal
+    values: dict  # physical (fitted + fixed)
+    cov_internal: np.ndarray
+    se: dict  # physical, Gauss-Newton
+    s2: float
+    n_data: int
+    identifiability: dict
+    starts: list
+    residual: np.ndarray
+
+    def correlation(self, a, b):
+        c = np.asarray(self.identifiability["correlation"])
+        return float(c[self.names.index(a), self.names.index(b)])
+
+
+def fit_master(runs, master: mdl.MasterCurve, names, initial: dict, fixed: dict, T_ref: float, *,
+               starts=None, adam_steps: int = 150, lm_max_iter: int = 60, strain_weight: float = 0.0,
+               warn: bool = True, problem: Problem | None = None) -> FitResult:
+    """Fit ``names`` on ``runs`` with the Theta-surrogate of one master curve (multi-start:
+    Adam then Levenberg-Marquardt from each start; the lowest loss wins)."""
+    names = check_names(names)
+    fixed = {k: v for k, v in mdl.full_params({**initial, **fixed}).items() if k not in names}
+    pb = problem or Problem(runs, names, fixed, T_ref, strain_weight)
+    marr = master.arrays()
+    rj = pb.res_and_jac(marr)
+    x0 = to_internal(initial, names)
+    starts = default_starts(x0, names) if starts is None else [np.asarray(s, float) for s in starts]
+    report, best = [], None
+    for s in starts:
+        xa, ainfo = pb.adam(s, marr, adam_steps) if adam_steps > 0 else (s, {})
+        x, r, J, info = levenberg_marquardt(rj, xa, lm_max_iter)
+        rep = dict(start=to_physical(s, names, {}), adam=ainfo, lm=info, x=to_physical(x, names, {}),
+                   loss=info["loss"])
+        report.append(rep)
+        if best is None or info["loss"] < best[3]["loss"]:
+            best = (x, r, J, info)
+    x, r, J, info = best
+    for rep in report:
+        rep["reached_best"] = bool(rep["loss"] <= best[3]["loss"] * (1 + 1e-6) + 1e-18)
+    cov, s2, rcond = covariance(J, r, names)
+    scale = np.array([mdl.PARAMETERS[n].scale for n in names])
+    se = {n: float(np.sqrt(cov[i, i]) * scale[i]) for i, n in enumerate(names)}
+    ident = identifiability(names, x, cov, rcond)
+    if warn and not ident["identifiable"]:
+        warnings.warn("calibration: " + "; ".join(ident["flags"]), UserWarning, stacklevel=2)
+    return FitResult(names, x, to_physical(x, names, fixed), cov, se, s2, int(r.size), ident, report, r)
+
+
+# --------------------------------------------------------------------------------------------
+# full calibration over packing realisations
+# --------------------------------------------------------------------------------------------
+@dataclasses.dataclass
+class CalibrationResult:
+    """Fit on the seed-mean master curve + per-seed fits (spread) + uncertainty and flags."""
+
+    fit: FitResult
+    per_seed: list
+    seeds: list
+    masters: list
+    mean_master: mdl.MasterCurve
+    T_ref: float
+    runs: list
+    n_simulations: int
+    timings: dict
+
+    def summary(self) -> dict:
+        names = self.fit.names
+        k = len(self.per_seed)
+        vals = np.array([[f.values[n] for n in names] for f in self.per_seed])
+        spread = vals.std(axis=0, ddof=1) if k > 1 else np.zeros(len(names))
+        out = {}
+        for i, n in enumerate(names):
+            p = mdl.PARAMETERS[n]
+            se = self.fit.se[n]
+            out[n] = dict(value=float(self.fit.values[n]), unit=p.unit, se_gauss_newton=se,
+                          seed_spread=float(spread[i]), per_seed=vals[:, i].tolist(),
+                          se_total=float(np.sqrt(se**2 + spread[i] ** 2 * (1 + 1.0 / max(k, 1)))),
+                          se_total_macroscopic=float(np.sqrt(se**2 + spread[i] ** 2 / max(k, 1))),
+                          description=p.description)
+        if "log_delta_ref" in names:
+            L = out["log_delta_ref"]
+            out["delta_ref"] = dict(value=float(np.exp(L["value"])), unit="m^6 J^-1 s^-1",
+                                    relative_se_gauss_newton=L["se_gauss_newton"], relative_se_total=L["se_total"],
+                                    note="Delta_ref = exp(log_delta_ref); its relative SE is the SE of log_delta_ref")
+        if "Q_b" in names:
+            out["Q_b_kJ_per_mol"] = dict(value=out["Q_b"]["value"] / 1e3, se_gauss_newton=out["Q_b"]["se_gauss_newton"] / 1e3,
+                                         se_total=out["Q_b"]["se_total"] / 1e3, unit="kJ/mol")
+        fixed = {n: float(v) for n, v in self.fit.values.items() if n not in names}
+        corr = {}
+        if "log_delta_ref" in names and "Q_b" in names:
+            corr["log_delta_ref,Q_b"] = self.fit.correlation("log_delta_ref", "Q_b")
+        return dict(parameters=out, fixed=fixed, T_ref_K=self.T_ref, correlation=corr,
+                    rms_residual_density=float(np.sqrt(np.mean(self.fit.residual**2))),
+                    sigma_estimate=float(np.sqrt(self.fit.s2)), n_data=self.fit.n_data,
+                    identifiability={k: v for k, v in self.fit.identifiability.items() if k != "correlation"},
+                    convergence=dict(starts=[dict(start=s["start"], x=s["x"], loss=s["loss"],
+                                                  lm_iterations=s["lm"]["iterations"], converged=s["lm"]["converged"],
+                                                  reason=s["lm"]["reason"], reached_best=s["reached_best"])
+                                             for s in self.fit.starts],
+                                     n_reached_best=int(sum(s["reached_best"] for s in self.fit.starts)),
+                                     n_starts=len(self.fit.starts)),
+                    seeds=self.seeds, n_simulations=self.n_simulations, runs=[r.name for r in self.runs],
+                    master_curves=[m.info for m in self.masters], timings_s=self.timings)
+
+
+def calibrate(runs, masters, names=("log_delta_ref", "Q_b"), initial: dict | None = None, fixed: dict | None = None,
+              T_ref: float = 1323.0, seeds=None, n_simulations=None, timings=None, **fit_kw) -> CalibrationResult:
+    """Fit on the seed-mean master curve (multi-start), then each seed alone (from the best point)."""
+    import time
+
+    t0 = time.time()
+    masters = list(masters)
+    mean = mdl.MasterCurve.mean(masters) if len(masters) > 1 else masters[0]
+    names = check_names(names)
+    fx = {k: v for k, v in mdl.full_params({**(initial or {}), **(fixed or {})}).items() if k not in names}
+    pb = Problem(runs, names, fx, T_ref, fit_kw.get("strain_weight", 0.0))
+    fit = fit_master(runs, mean, names, initial or {}, fixed or {}, T_ref, problem=pb, **fit_kw)
+    best = fit.values
+    per = []
+    for m in masters:
+        kw = dict(fit_kw)
+        kw.update(starts=[fit.x], adam_steps=0, warn=False)
+        per.append(fit_master(runs, m, names, best, fixed or {}, T_ref, problem=pb, **kw))
+    tm = dict(timings or {})
+    tm["fit_s"] = time.time() - t0
+    return CalibrationResult(fit, per, list(seeds or []), masters, mean, T_ref, list(runs),
+                             int(n_simulations if n_simulations is not None else len(masters)), tm)
+
+
+# --------------------------------------------------------------------------------------------
+# general path: Jacobian from engine tangents (forward mode through the simulation)
+# --------------------------------------------------------------------------------------------
+ENGINE_SCALES = {"log_delta_ref": 1.0, "Q_b": 1e5, "gamma_s": 1.0, "psi": 0.1, "eta": 0.01}
+
+
+def _with_pair(params, name, value):
+    pair = params.pair._replace(**{name: jnp.full_like(getattr(params.pair, name), value)})
+    return params._replace(pair=pair)
+
+
+def engine_tangents(params, names):
+    """SinterParams-shaped tangents with a leading axis of directions (one per name, scaled)."""
+    k = len(names)
+    zero = jax.tree_util.tree_map(lambda x: jnp.zeros((k,) + jnp.shape(x), jnp.asarray(x).dtype), params)
+    pair = zero.pair
+    for i, n in enumerate(names):
+        if n not in ENGINE_SCALES:
+            raise InputError("fit", n, f"engine parameter must be one of {sorted(ENGINE_SCALES)}")
+        leaf = getattr(pair, n).at[i].set(ENGINE_SCALES[n])
+        pair = pair._replace(**{n: leaf})
+    return zero._replace(pair=pair)
+
+
+def engine_residuals_and_jacobian(packing, runs, params, names, options=None):
+    """Density residuals at the measured times and their Jacobian w.r.t. scaled ``names``.
+
+    One batched engine run (one variant per measured run) with forward-mode tangents. The total
+    derivative at a fixed time corrects for the parameter dependence of the step times:
+    d rho(t_i)/dp = rho_p(step) - (d rho/dt) t_p(step), interpolated at t_i.
+    Returns (r (n,), J (n, k), results).
+    """
+    from jaxsinter.engine import StepOptions
+    from jaxsinter.schedule import Schedule
+    from jaxsinter.simulate import simulate_batch
+
+    names = tuple(names)
+    tan = engine_tangents(params, names)
+    scheds = [Schedule(r.time_s - r.time_s[0], r.temperature_K) for r in runs]
+    try:
+        res = simulate_batch([packing] * len(runs), [params] * len(runs), scheds, tangents=[tan] * len(runs),
+                             options=options or StepOptions())
+    except ValueError as e:  # jaxsinter.simulate's tangent path failing to vmap its records
+        if "out_axes" not in str(e):
+            raise
+        res = [simulate_with_tangents(packing, params, s, tan, options) for s in scheds]
+    rs, Js = [], []
+    for run, out in zip(runs, res):
+        o, tg = out.observables, out.tangents
+        t = np.asarray(o["time_s"])
+        keep = np.concatenate([[True], np.diff(t) > 0])  # drop repeated times (idle/final rows)
+        t = t[keep]
+        rho = np.asarray(o["relative_density"])[keep]
+        tg = {n: np.asarray(v)[:, keep] for n, v in tg.items() if n in ("relative_density", "time_s")}
+        ti = run.time_s - run.time_s[0]
+        rs.append(np.interp(ti, t, rho) - run.relative_density)
+        drdt = np.gradient(rho, t)
+        cols = []
+        for i in range(len(names)):
+            d = tg["relative_density"][i] - drdt * tg["time_s"][i]
+            cols.append(np.interp(ti, t, d))
+        Js.append(np.stack(cols, axis=1))
+    return np.concatenate(rs), np.concatenate(Js), res
+
+
+def engine_gauss_newton(packing, runs, params, names, max_iter: int = 4, options=None, lam0: float = 1e-3):
+    """Levenberg-Marquardt on engine runs with the forward-mode Jacobian (few iterations; each
+    evaluation is a full simulation with tangents). Returns (params, info)."""
+    names = tuple(names)
+    base = params
+
+    def set_x(x):
+        p = base
+        for i, n in enumerate(names):
+            p = _with_pair(p, n, x[i] * ENGINE_SCALES[n])
+        return p
+
+    x0 = np.array([float(getattr(base.pair, n)[0, 0]) / ENGINE_SCALES[n] for n in names])
+    rj = lambda x: engine_residuals_and_jacobian(packing, runs, set_x(x), names, options)[:2]
+    x, r, J, info = levenberg_marquardt(rj, x0, max_iter=max_iter, lam0=lam0)
+    cov, s2, rcond = covariance(J, r, names)
+    info.update(se={n: float(np.sqrt(cov[i, i]) * ENGINE_SCALES[n]) for i, n in enumerate(names)},
+                values={n: float(x[i] * ENGINE_SCALES[n]) for i, n in enumerate(names)}, rcond=rcond)
+    return set_x(x), info
+
+
+# --------------------------------------------------------------------------------------------
+# configuration files (TOML) and the end-to-end calibration
+# --------------------------------------------------------------------------------------------
+CONFIG_SECTIONS = {
+    "data": {"sample", "runs"},
+    "model": {"T_ref_K", "gamma_s_J_m2", "psi_deg", "eta", "fit", "alpha_per_K", "tau_s"},
+    "initial": {"delta_ref_m6_per_J_s", "Q_b_kJ_per_mol", "alpha_per_K", "tau_s"},
+    "simulation": {"seeds", "n_particles", "max_delta_fraction", "stop_density", "cache_dir"},
+    "fit": {"adam_steps", "lm_max_iter", "strain_weight"},
+    "band": {"n_draws", "level"},
+}
+
+
+def load_config(path) -> dict:
+    """Read a TOML config; unknown sections/keys raise InputError naming them. Paths are made
+    absolute relative to the config file."""
+    import pathlib
+    import tomllib
+
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise InputError("config", str(path), "file not found")
+    try:
+        cfg = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as e:
+        raise InputError(path.name, str(e), "not valid TOML") from None
+    for sec, vals in cfg.items():
+        if sec not in CONFIG_SECTIONS:
+            raise InputError(f"{path.name}: [{sec}]", sec, f"unknown section; use {sorted(CONFIG_SECTIONS)}")
+        for k in vals:
+            if k not in CONFIG_SECTIONS[sec]:
+                raise InputError(f"{path.name}: [{sec}].{k}", vals[k], f"unknown key; use {sorted(CONFIG_SECTIONS[sec])}")
+    if "sample" not in cfg.get("data", {}):
+        raise InputError(f"{path.name}: [data].sample", None, "missing: the sample description JSON")
+    cfg["data"]["sample"] = str((path.parent / cfg["data"]["sample"]).resolve())
+    cfg["_path"] = str(path.resolve())
+    return cfg
+
+
+def engine_settings(cfg: dict) -> "mdl.EngineSettings":
+    m, s = cfg.get("model", {}), cfg.get("simulation", {})
+    cache = s.get("cache_dir", "")
+    cache = "" if cache == "none" else (cache or mdl.default_cache_dir())
+    n = int(s.get("n_particles", 0)) or None
+    T_ref = float(m.get("T_ref_K", 1323.0))
+    from jaxsinter.schedule import check_kelvin
+
+    check_kelvin("[model].T_ref_K", T_ref)
+    return mdl.EngineSettings(gamma_s=float(m.get("gamma_s_J_m2", 1.72)), psi_deg=float(m.get("psi_deg", 146.0)),
+                              eta=float(m.get("eta", 0.01)), T_ref_K=T_ref, n_particles=n,
+                              max_delta_fraction=float(s.get("max_delta_fraction", 0.05)),
+                              stop_density=float(s.get("stop_density", 0.92)), cache_dir=cache)
+
+
+def initial_values(cfg: dict) -> dict:
+    i, m = cfg.get("initial", {}), cfg.get("model", {})
+    d = float(i.get("delta_ref_m6_per_J_s", 1e-27))
+    if not (np.isfinite(d) and d > 0):
+        raise InputError("[initial].delta_ref_m6_per_J_s", d, "must be > 0 (m^6 J^-1 s^-1)")
+    q = float(i.get("Q_b_kJ_per_mol", 100.0))
+    if not (np.isfinite(q) and 0 < q < 2000):
+        raise InputError("[initial].Q_b_kJ_per_mol", q, "must be in (0, 2000) kJ/mol (kJ, not J)")
+    return dict(log_delta_ref=math.log(d), Q_b=q * 1e3, alpha=float(i.get("alpha_per_K", m.get("alpha_per_K", 0.0))),
+                tau=float(i.get("tau_s", m.get("tau_s", 0.0))))
+
+
+def run_calibration(cfg: dict | str, log=print) -> CalibrationResult:
+    """Read the data, simulate the fitter's packing realisations (cached) and calibrate."""
+    import time
+
+    from .measured import read_sample
+
+    if not isinstance(cfg, dict):
+        cfg = load_config(cfg)
+    t0 = time.time()
+    sample = read_sample(cfg["data"]["sample"], cfg["data"].get("runs"))
+    st = engine_settings(cfg)
+    seeds = [int(s) for s in cfg.get("simulation", {}).get("seeds", [11, 12, 13])]
+    if len(seeds) < 1:
+        raise InputError("[simulation].seeds", seeds, "need at least one packing seed")
+    rho_max = max(float(r.relative_density.max()) for r in sample.runs)
+    if st.stop_density < rho_max + 0.02:
+        st = dataclasses.replace(st, stop_density=min(0.97, rho_max + 0.04))
+    masters = mdl.simulate_master_curves(sample.meta, seeds, st, log=log)
+    t1 = time.time()
+    names = tuple(cfg.get("model", {}).get("fit", ["log_delta_ref", "Q_b"]))
+    init = initial_values(cfg)
+    fit = cfg.get("fit", {})
+    res = calibrate(sample.runs, masters, names, init, {}, st.T_ref_K, seeds=seeds, n_simulations=len(masters),
+                    timings=dict(simulate_s=t1 - t0), adam_steps=int(fit.get("adam_steps", 150)),
+                    lm_max_iter=int(fit.get("lm_max_iter", 60)), strain_weight=float(fit.get("strain_weight", 0.0)))
+    res.timings["total_s"] = time.time() - t0
+    res.sample = sample
+    res.settings = st
+    return res
+
+
+def result_json(res: CalibrationResult) -> dict:
+    """The RESULT.json content: summary + covariance (physical units) for :mod:`fitting.predict`."""
+    names = res.fit.names
+    scale = np.array([mdl.PARAMETERS[n].scale for n in names])
+    cov = res.fit.cov_internal * np.outer(scale, scale)
+    vals = np.array([[f.values[n] for n in names] for f in res.per_seed])
+    seed_cov = np.cov(vals.T, ddof=1).reshape(len(names), len(names)) if len(res.per_seed) > 1 else np.zeros((len(names),) * 2)
+    out = res.summary()
+    out.update(names=list(names), covariance_gauss_newton=cov.tolist(), covariance_seed=seed_cov.tolist(),
+               n_seeds=len(res.per_seed),
+               engine=dataclasses.asdict(getattr(res, "settings", mdl.EngineSettings())),
+               sample=getattr(getattr(res, "sample", None), "path", ""))
+    return out
+
+
+class _TangentRun:
+    """Minimal stand-in for RunResult (observables + tangents) from :func:`simulate_with_tangents`."""
+
+    def __init__(self, observables, tangents, n_steps, path):
+        self.observables, self.tangents, self.n_steps, self.path = observables, tangents, n_steps, path
+
+
+def simulate_with_tangents(packing, params, schedule, tangents, options=None, skin_fraction: float = 0.3):
+    """Forward-mode run of one packing: observables and their tangents (k directions).
+
+    Fallback for ``jaxsinter.simulate.simulate(..., tangents=...)`` (used by
+    :func:`engine_residuals_and_jacobian` when that raises): a host loop over ``engine.make_chunk``
+    pushed forward with ``jax.jvp`` (vmapped over directions, tangent state carried across chunks),
+    the neighbour list rebuilt when the engine freezes on an exhausted skin. Contact memory
+    (``ever``, only used for the ``n_opened`` count) is not carried across rebuilds.
+    """
+    import dataclasses as dc
+
+    from jax_md import partition, space
+
+    from jaxsinter import engine
+    from jaxsinter.engine import StepOptions
+
+    opts = options or StepOptions()
+    dt = jnp.float64
+    pk = packing.validate()
+    H0 = jnp.asarray(pk.cell_m, dt)
+    disp, _ = space.periodic_general(H0, fractional_coordinates=True)
+    r_c = 2.0 * float(pk.radii_m.max()) * (1 + 1e-6)
+    skin = skin_fraction * float(pk.radii_m.mean())
+    fns = partition.neighbor_list(disp, H0, r_cutoff=jnp.asarray(r_c, dt), dr_threshold=jnp.asarray(skin, dt),
+                                  fractional_coordinates=True, format=partition.OrderedSparse, capacity_multiplier=1.5)
+    state = engine.State(jnp.asarray(pk.fractional_positions(), dt), H0, jnp.asarray(0.0, dt), jnp.asarray(0.0, dt))
+    nb = fns.allocate(state.s, box=state.H)
+    aux = engine.initial_aux(state, nb.idx.shape[1], dt)
+    data = engine.RunData(radii=jnp.asarray(pk.radii_m, dt), materials=jnp.asarray(pk.materials),
+                          sched_t=jnp.asarray(schedule.times_s, dt), sched_T=jnp.asarray(schedule.temperatures_K, dt),
+                          t_end=jnp.asarray(schedule.duration_s, dt), rho_stop=jnp.asarray(2.0, dt),
+                          free_mask=jnp.ones(6, dt), sigma_ext=jnp.zeros(6, dt), strain_rate=jnp.zeros(6, dt),
+                          H0=H0, r_contact=jnp.asarray(r_c, dt), skin=jnp.asarray(skin, dt),
+                          opened_outside=jnp.asarray(0, jnp.int32))
+    chunk = engine.make_chunk(disp, opts)
+    k = jax.tree_util.tree_leaves(tangents)[0].shape[0]
+
+    @jax.jit
+    def chunk_jvp(st, ax, pr, ix, st_t, pr_t):
+        def f(s, p):
+            s2, a2, rec = chunk(s, ax, p, data, ix)
+            rec = {n: v for n, v in rec.items() if jnp.issubdtype(v.dtype, jnp.floating)}
+            return (s2, rec), a2
+
+        prim, tan, a2 = jax.vmap(lambda s_t, p_t: jax.jvp(f, (st, pr), (s_t, p_t), has_aux=True))(st_t, pr_t)
+        first = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
+        return first(prim), tan, first(a2)
+
+    upd = jax.jit(lambda s, nbr, H: nbr.update(s, box=H))
+    st_t = jax.tree_util.tree_map(lambda x: jnp.zeros((k,) + x.shape, dt), state)
+    pr_t = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dt), tangents)
+    keep = ("time_s", "temperature_K", "theta", "relative_density", "strain")
+    rows = {n: [] for n in keep}
+    trows = {n: [] for n in keep}
+    steps = 0
+    for _ in range(100000):
+        (state, rec), (st_t, rec_t), aux = chunk_jvp(state, aux, params, nb.idx, st_t, pr_t)
+        # records of idle steps are repeats; keep only steps that advanced time or theta
+        tt = np.asarray(rec["time_s"])
+        adv = np.concatenate([[True], np.diff(tt) > 0]) if not rows["time_s"] else \
+            np.concatenate([[tt[0] > rows["time_s"][-1][-1]], np.diff(tt) > 0])
+        for n in keep:
+            rows[n].append(np.asarray(rec[n])[adv])
+            trows[n].append(np.asarray(rec_t[n])[:, adv])
+        steps += int(adv.sum())
+        if bool(aux.done):
+            break
+        if bool(aux.frozen):
+            forced = dc.replace(nb, reference_position=jnp.mod(state.s + 0.5, 1.0))
+            new = upd(state.s, forced, state.H)
+            if bool(new.did_buffer_overflow) or bool(new.cell_size_too_small):
+                new = fns.allocate(state.s, box=state.H)
+            if new.idx.shape[1] != nb.idx.shape[1]:
+                aux = aux._replace(ever=jnp.zeros(new.idx.shape[1], bool))
+            nb = new
+            aux = aux._replace(s_ref=state.s, H_ref=state.H, frozen=jnp.array(False))
+    obs = {n: np.concatenate(v) for n, v in rows.items()}
+    tan = {n: np.concatenate(v, axis=1) for n, v in trows.items()}
+
+    def final(s):
+        return dict(time_s=s.t, theta=s.theta, relative_density=engine.relative_density(s.H, data.radii),
+                    temperature_K=jnp.interp(s.t, data.sched_t, data.sched_T),
+                    strain=jnp.log(jnp.linalg.norm(s.H, axis=0) / jnp.linalg.norm(H0, axis=0)))
+
+    fv, ft = jax.vmap(lambda t: jax.jvp(final, (state,), (t,)), out_axes=(None, 0))(st_t)
+    for n in keep:
+        obs[n] = np.concatenate([obs[n], np.asarray(fv[n])[None]])
+        tan[n] = np.concatenate([tan[n], np.asarray(ft[n])[:, None]], axis=1)
+    for store in (obs,):
+        s = store.pop("strain")
+        for a, ax_ in enumerate("xyz"):
+            store[f"strain_{ax_}{ax_}"] = s[..., a]
+    s = tan.pop("strain")
+    for a, ax_ in enumerate("xyz"):
+        tan[f"strain_{ax_}{ax_}"] = s[..., a]
+    return _TangentRun(obs, tan, steps, "fitting.calibrate.simulate_with_tangents")

@@ -1,0 +1,53 @@
+"""Benchmarks: ``python -m jaxsinter.bench {engine,packing,sweep,calibration} [--json FILE]``.
+
+Speed and memory are measured here, never in timed tests. Each benchmark reports the machine it
+ran on; compare ratios measured in one run only (these machines are shared and noisy).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+
+
+def machine() -> dict:
+    import jax
+
+    return {"platform": platform.platform(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
+            "devices": [str(d) for d in jax.devices()], "python": sys.version.split()[0]}
+
+
+def main(argv=None) -> int:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    ap = argparse.ArgumentParser(prog="python -m jaxsinter.bench")
+    ap.add_argument("which", choices=["engine", "packing", "sweep", "calibration"])
+    ap.add_argument("--json", help="write the results to this JSON file")
+    ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    args = ap.parse_args(argv)
+    if args.which == "engine":
+        from .bench_engine import run
+        out = run(quick=args.quick)
+    elif args.which == "packing":
+        from .bench_packing import run
+        out = run(sizes=(400, 1000) if args.quick else (4000, 32000))
+    elif args.which == "sweep":
+        from .bench_sweep import run
+        out = run()
+    else:
+        from fitting.bench import run
+        out = run(quick=args.quick)
+    out = {"benchmark": args.which, "machine": machine(), **out}
+    text = json.dumps(out, indent=2, default=float)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,114 @@
+"""Benchmark: B variants in one vmapped ``simulate_batch`` call against the same B run one after another.
+
+Each measurement runs in its own subprocess (so that the peak resident memory, VmHWM
+from /proc/self/status, belongs to that mode alone). Every variant runs exactly
+``steps`` steps (``StopCondition(max_steps=steps)`` with ``chunk_steps=steps``), after a
+warm-up call that compiles; the variants differ in heating rate so their schedules differ.
+Throughput = B * steps / wall time of the timed call(s).
+
+``run(batch_sizes=(8, 32), n_particles=...)`` returns a dict with, per B: batched and
+sequential seconds, steps/s, the ratio batched/sequential, and VmHWM (MiB) of each mode.
+The MLCC packing of ``n_particles`` is approximated through the in-plane cell size.
+"""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+
+
+def _vmhwm_mib() -> float:
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return float(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
+
+
+def _lateral_for(n_particles: int) -> float:
+    # the default MLCC layer (mlcc.make_layer) holds ~261 particles at 3.6 µm lateral size
+    return 3.6 * (max(n_particles, 200) / 261.0) ** 0.5
+
+
+def _one(mode: str, B: int, n_particles: int, steps: int) -> dict:
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import numpy as np
+
+    from . import mlcc
+    from .engine import StepOptions
+    from .simulate import StopCondition, simulate_batch
+
+    p, _ = mlcc.make_layer(seed=0, lateral_size_um=_lateral_for(n_particles))
+    pr = mlcc.mlcc_params(bt_ratio_at_1150C=0.3)
+    rates = np.linspace(20.0, 50.0, B)
+    scheds = [mlcc.mlcc_schedule(r, 1150.0, 1100.0) for r in rates]
+    opts = StepOptions(chunk_steps=steps)
+    stop = StopCondition(max_steps=steps)
+    cell = mlcc.mlcc_cell(True)
+
+    def batched():
+        return simulate_batch([p] * B, [pr] * B, scheds, cell, stop, opts)
+
+    def sequential():
+        return [simulate_batch([p], [pr], [s], cell, stop, opts)[0] for s in scheds]
+
+    fn = batched if mode == "batched" else sequential
+    # warm-up (compilation): one variant of the same batch shape
+    if mode == "batched":
+        simulate_batch([p] * B, [pr] * B, scheds, cell, StopCondition(max_steps=steps), opts)
+    else:
+        simulate_batch([p], [pr], [scheds[0]], cell, StopCondition(max_steps=steps), opts)
+    t0 = time.perf_counter()
+    res = fn()
+    wall = time.perf_counter() - t0
+    n_steps = int(sum(r.n_steps for r in res))
+    return dict(mode=mode, B=B, n_particles=p.n, wall_s=wall, steps=n_steps, steps_per_s=n_steps / wall,
+                vmhwm_mib=_vmhwm_mib())
+
+
+def run(batch_sizes=(8, 32), n_particles: int = 260, steps: int = 10, timeout_s: float = 3000.0) -> dict:
+    """Throughput and peak memory of batched vs sequential runs (each mode in a subprocess).
+
+    n_particles ~2000 is not feasible on 2 CPU cores with the current conjugate-gradient cost
+    (~100 iterations per step on the layered packing); the default is the CI layer (~260).
+    """
+    out = {"n_particles_requested": n_particles, "steps_per_variant": steps, "results": {}}
+    for B in batch_sizes:
+        row = {}
+        for mode in ("batched", "sequential"):
+            code = (f"import json; from jaxsinter.bench_sweep import _one; "
+                    f"print('JSON'+json.dumps(_one({mode!r}, {int(B)}, {int(n_particles)}, {int(steps)})))")
+            env = dict(os.environ)
+            cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout_s,
+                                env=env)
+            line = [ln for ln in cp.stdout.splitlines() if ln.startswith("JSON")]
+            if cp.returncode != 0 or not line:
+                raise RuntimeError(f"bench subprocess failed ({mode}, B={B}): {cp.stderr[-2000:]}")
+            row[mode] = json.loads(line[-1][4:])
+        row["throughput_ratio"] = row["batched"]["steps_per_s"] / row["sequential"]["steps_per_s"]
+        out["results"][int(B)] = row
+    return out
+
+
+def main(argv=None) -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m jaxsinter.bench sweep")
+    ap.add_argument("--batch-sizes", default="8,32")
+    ap.add_argument("--n-particles", type=int, default=260)
+    ap.add_argument("--steps", type=int, default=10)
+    a = ap.parse_args(argv)
+    res = run(tuple(int(x) for x in a.batch_sizes.split(",")), a.n_particles, a.steps)
+    print(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

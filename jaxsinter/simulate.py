@@ -1,0 +1,518 @@
+"""Host driver: compiled chunks of steps, neighbour lists, stop conditions, tangents, output.
+
+The run is a host loop over jit-compiled chunks (``lax.scan`` of ``StepOptions.chunk_steps``
+steps, vmapped over a batch of variants). Between chunks, on the host: the neighbour
+list of every variant whose skin is used up is rebuilt (jax-md ``update``), overflow of
+the list or of its cell list is checked (``did_buffer_overflow``) and the list
+reallocated with a larger common capacity, contact memory is carried over to the new
+pair list, records are appended (and written to HDF5), and the progress bar advances.
+A step that would need a rebuild freezes its variant until the host has rebuilt, so no
+contact is ever missed and none is dropped.
+
+Forward-mode derivatives: pass ``tangents`` (a pytree like the parameters with a leading
+axis of directions); every chunk is then pushed forward with ``jax.jvp`` and tangents of
+the state are carried across chunks, so memory does not grow with the number of steps.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+from typing import Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax_md import partition, space
+
+from . import engine
+from .engine import Aux, RunData, State, StepOptions
+from .errors import InputError, NeighborListError
+from .params import SinterParams
+from .particles import Packing
+from .rate_problem import VOIGT
+from .schedule import Schedule
+
+OBSERVABLE_UNITS = {
+    "time_s": "s",
+    "temperature_K": "K",
+    "theta": "m^6 J^-1 (int Delta_b dt of material pair (0,0))",
+    "relative_density": "1",
+    "strain_xx": "1 (log strain of cell vector 1)",
+    "strain_yy": "1 (log strain of cell vector 2)",
+    "strain_zz": "1 (log strain of cell vector 3)",
+    **{f"stress_{k}_Pa": "Pa (tension positive)" for k in VOIGT},
+    "coordination": "1",
+    "neck_ratio": "1 (mean a / min(R_i, R_j) over contacts)",
+    "n_contacts": "1",
+    "n_opened": "1",
+    "dissipation_W": "W",
+    "sintering_power_W": "W",
+    "cg_iterations": "1",
+    "cg_residual": "1",
+    "dt_s": "s",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class CellControl:
+    """Per Voigt component (xx, yy, zz, yz, xz, xy): prescribed stress or prescribed strain rate.
+
+    Attributes:
+      stress_controlled: 6 bools; True = the component's stress is prescribed.
+      stress_Pa: prescribed stresses (Pa, tension positive) where stress-controlled.
+      strain_rate_per_s: prescribed strain rates (1/s) elsewhere.
+    """
+
+    stress_controlled: tuple = (True,) * 6
+    stress_Pa: tuple = (0.0,) * 6
+    strain_rate_per_s: tuple = (0.0,) * 6
+
+    @staticmethod
+    def free() -> "CellControl":
+        """Free sintering: zero macroscopic stress in every component (cell deforms as a full matrix)."""
+        return CellControl()
+
+    @staticmethod
+    def constrained_layer(normal: str = "z") -> "CellControl":
+        """Constrained layer: zero in-plane strain rates (incl. in-plane shear), zero out-of-plane stresses."""
+        axis = "xyz".index(normal)
+        ctrl = []
+        for k in VOIGT:
+            ctrl.append("xyz"[axis] in k)
+        return CellControl(tuple(ctrl), (0.0,) * 6, (0.0,) * 6)
+
+    def arrays(self, dtype):
+        return (jnp.asarray(np.array(self.stress_controlled, dtype=float), dtype),
+                jnp.asarray(np.array(self.stress_Pa, dtype=float), dtype),
+                jnp.asarray(np.array(self.strain_rate_per_s, dtype=float), dtype))
+
+
+@dataclasses.dataclass(frozen=True)
+class StopCondition:
+    """Stop at relative density >= ``density`` or time >= ``time_s`` (s), whichever first.
+
+    ``time_s=None`` means the end of the schedule unless a density is given (then the last
+    temperature is held until the density is reached, at most ``max_steps`` steps).
+    """
+
+    density: float | None = None
+    time_s: float | None = None
+    max_steps: int = 200_000
+
+    def t_end(self, schedule: Schedule) -> float:
+        if self.time_s is not None:
+            if not self.time_s > 0:
+                raise InputError("stop.time_s", self.time_s, "must be > 0 s")
+            return float(self.time_s)
+        if self.density is not None:
+            if not 0 < self.density < 1:
+                raise InputError("stop.density", self.density, "relative density must be in (0, 1)")
+            return float("inf")
+        return schedule.duration_s
+
+
+@dataclasses.dataclass
+class RunResult:
+    """Observables (name -> (steps,) arrays, units in OBSERVABLE_UNITS), final state and tangents.
+
+    ``tangents`` (when requested) maps observable name -> (directions, steps) derivatives, and
+    ``final_tangent`` is the State tangent (leading axis of directions).
+    """
+
+    observables: dict
+    final_state: State
+    final_packing: Packing
+    n_steps: int
+    n_rebuilds: int
+    n_reallocations: int
+    tangents: dict | None = None
+    final_tangent: State | None = None
+    ever_contact_keys: np.ndarray | None = None
+
+    def at_times(self, times_s, name="relative_density"):
+        """Linear interpolation of an observable at given times (s)."""
+        return np.interp(times_s, self.observables["time_s"], self.observables[name])
+
+
+def _record_columns(rec: dict) -> dict:
+    """Flatten a (..., steps) record dict into named 1-D observables."""
+    out = {}
+    for k, v in rec.items():
+        if k == "valid":
+            continue
+        v = np.asarray(v)
+        if k == "strain":
+            for a, ax in enumerate("xyz"):
+                out[f"strain_{ax}{ax}"] = v[..., a]
+        elif k == "stress_Pa":
+            for a, comp in enumerate(VOIGT):
+                out[f"stress_{comp}_Pa"] = v[..., a]
+        else:
+            out[k] = v
+    return out
+
+
+class _Neighbours:
+    """Per-variant jax-md neighbour lists padded to a common capacity (host object)."""
+
+    def __init__(self, displacement, H0, r_contact, skin, capacity_multiplier, dtype):
+        self.fns = partition.neighbor_list(
+            displacement, jnp.asarray(H0, dtype), r_cutoff=jnp.asarray(r_contact, dtype),
+            dr_threshold=jnp.asarray(skin, dtype), fractional_coordinates=True,
+            format=partition.OrderedSparse, capacity_multiplier=capacity_multiplier)
+        self.lists = []
+        self.capacity = 0
+        self.reallocations = 0
+        self._update = jax.jit(lambda s, nb, H: nb.update(s, box=H))
+
+    def allocate(self, s, H):
+        nb = self.fns.allocate(s, box=H)
+        if nb.did_buffer_overflow:
+            raise NeighborListError("neighbour list overflowed at allocation")
+        return nb
+
+    def rebuild(self, s, H, nb):
+        """Forced rebuild: jax-md's own skin test ignores cell deformation in fractional mode."""
+        forced = dataclasses.replace(nb, reference_position=jnp.mod(s + 0.5, 1.0))
+        new = self._update(s, forced, H)
+        # Not checked: new.malformed_box. jax-md 0.2.29 sets MALFORMED_BOX when the box *is* upper
+        # triangular (inverted predicate in neighbor_list_fn); our cell is upper triangular by construction.
+        if bool(new.did_buffer_overflow) or bool(new.cell_size_too_small):
+            self.reallocations += 1
+            new = self.allocate(s, H)
+        return new
+
+    def padded(self, nb, capacity, N):
+        idx = np.asarray(nb.idx)
+        P = idx.shape[1]
+        if P > capacity:
+            raise NeighborListError(f"pair list of {P} exceeds capacity {capacity}")
+        out = np.full((2, capacity), N, dtype=np.int32)
+        out[:, :P] = idx
+        return out
+
+
+def _pair_keys(idx, N):
+    idx = np.asarray(idx)
+    ok = idx[0] < N
+    return idx[0][ok].astype(np.int64) * N + idx[1][ok], ok
+
+
+def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], schedules: Sequence[Schedule],
+                   cell: CellControl | Sequence[CellControl] = CellControl(),
+                   stop: StopCondition | Sequence[StopCondition] = StopCondition(),
+                   options: StepOptions = StepOptions(), *, tangents=None, dtype=jnp.float64,
+                   skin_fraction: float = 0.3, capacity_multiplier: float = 1.5,
+                   on_chunk: Callable | None = None, progress: bool = False,
+                   initial_states: Sequence[State] | None = None,
+                   initial_ever_keys: Sequence[np.ndarray] | None = None,
+                   shard: bool = True) -> list[RunResult]:
+    """Run B variants (same particle count) as one vmapped computation.
+
+    Args:
+      packings, params, schedules: one per variant (length B). Parameters are SinterParams.
+      cell, stop: shared or one per variant.
+      options: static numerical options.
+      tangents: optional list (per variant) of SinterParams pytrees with a leading axis of
+        directions (k,); derivatives of every observable are returned in ``RunResult.tangents``.
+      skin_fraction: neighbour-list skin as a fraction of the mean radius.
+      on_chunk: callback(variant_index, new_rows: dict, state: State, ever_keys) after each chunk.
+      initial_states / initial_ever_keys: resume from a checkpoint.
+      shard: when several devices are visible and B is a multiple of their count, the
+        variant axis is sharded across them (``jax.sharding.NamedSharding`` on a 1-D mesh);
+        results are identical to an unsharded run.
+    Returns:
+      one RunResult per variant.
+    """
+    B = len(packings)
+    if not (len(params) == len(schedules) == B):
+        raise InputError("variants", (len(packings), len(params), len(schedules)),
+                         "packings, params and schedules must have the same length")
+    cells = list(cell) if isinstance(cell, (list, tuple)) else [cell] * B
+    stops = list(stop) if isinstance(stop, (list, tuple)) else [stop] * B
+    N = packings[0].n
+    for b, p in enumerate(packings):
+        p.validate()
+        if p.n != N:
+            raise InputError(f"packings[{b}].n", p.n, f"all variants need the same particle count ({N})")
+    for b, (pk, pr) in enumerate(zip(packings, params)):
+        M = pr.pair.gamma_s.shape[0]
+        if pk.materials.max() >= M:
+            raise InputError(f"packings[{b}].materials", int(pk.materials.max()), f"no parameters for material (only {M})")
+        for s in (stops[b],):
+            if s.density is None and s.time_s is None and not np.isfinite(schedules[b].duration_s):
+                raise InputError("stop", s, "needs a density or a time")
+
+    K = max(len(s.times_s) for s in schedules)
+
+    def pad_sched(s: Schedule):
+        t, T = list(s.times_s), list(s.temperatures_K)
+        while len(t) < K:
+            t.append(t[-1] + max(1.0, abs(t[-1])) * 1e-3)
+            T.append(T[-1])
+        return np.array(t), np.array(T)
+
+    rmax = max(float(p.radii_m.max()) for p in packings)
+    rmean = float(np.mean([p.radii_m.mean() for p in packings]))
+    r_contact = 2.0 * rmax * (1.0 + 1e-6)
+    skin = skin_fraction * rmean
+    H0 = packings[0].cell_m
+    nbr = _Neighbours(_DISPLACEMENT, H0, r_contact, skin, capacity_multiplier, dtype)
+
+    states, lists = [], []
+    for b, p in enumerate(packings):
+        st = initial_states[b] if initial_states is not None else State(
+            jnp.asarray(p.fractional_positions(), dtype), jnp.asarray(p.cell_m, dtype),
+            jnp.asarray(0.0, dtype), jnp.asarray(0.0, dtype))
+        states.append(st)
+        lists.append(nbr.allocate(st.s, st.H))
+    capacity = max(int(nb.idx.shape[1]) for nb in lists)
+    ever_keys = [np.asarray(k, np.int64) if k is not None else np.zeros(0, np.int64)
+                 for k in (initial_ever_keys or [None] * B)]
+
+    data_list = []
+    for b in range(B):
+        fm, se, sr = cells[b].arrays(dtype)
+        st_t, st_T = pad_sched(schedules[b])
+        data_list.append(RunData(
+            radii=jnp.asarray(packings[b].radii_m, dtype), materials=jnp.asarray(packings[b].materials),
+            sched_t=jnp.asarray(st_t, dtype), sched_T=jnp.asarray(st_T, dtype),
+            t_end=jnp.asarray(stops[b].t_end(schedules[b]), dtype),
+            rho_stop=jnp.asarray(stops[b].density if stops[b].density is not None else 2.0, dtype),
+            free_mask=fm, sigma_ext=se, strain_rate=sr, H0=jnp.asarray(packings[b].cell_m, dtype),
+            r_contact=jnp.asarray(r_contact, dtype), skin=jnp.asarray(skin, dtype),
+            opened_outside=jnp.asarray(0, jnp.int32)))
+
+    stack = lambda xs: jax.tree_util.tree_map(lambda *a: jnp.stack(a), *xs)
+    params_b = stack([jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), p) for p in params])
+    state_b = stack(states)
+
+    def fresh_idx_and_ever(b, nb, old_idx, old_ever):
+        """Padded idx for variant b and contact memory carried to the new pairs."""
+        if old_idx is not None:
+            keys, ok = _pair_keys(old_idx, N)
+            ev = np.asarray(old_ever)[ok]
+            ever_keys[b] = np.union1d(ever_keys[b], keys[ev])
+        idx = nbr.padded(nb, capacity, N)
+        keys, ok = _pair_keys(idx, N)
+        ever = np.zeros(capacity, bool)
+        ever[np.flatnonzero(ok)] = np.isin(keys, ever_keys[b])
+        outside = int(np.sum(~np.isin(ever_keys[b], keys)))
+        return idx, ever, outside
+
+    idx_list, ever_list, outside = [], [], []
+    for b in range(B):
+        i, e, o = fresh_idx_and_ever(b, lists[b], None, None)
+        idx_list.append(i); ever_list.append(e); outside.append(o)
+    idx_b = jnp.asarray(np.stack(idx_list))
+    if shard:
+        idx_b = _batch_sharder(B)(idx_b)
+    aux_b = stack([engine.initial_aux(states[b], capacity, dtype) for b in range(B)])
+    aux_b = aux_b._replace(ever=jnp.asarray(np.stack(ever_list)))
+    data_b = stack(data_list)._replace(opened_outside=jnp.asarray(outside, jnp.int32))
+
+    put = _batch_sharder(B) if shard else (lambda x: x)
+    state_b, aux_b, params_b, data_b = put(state_b), put(aux_b), put(params_b), put(data_b)
+
+    chunk_b, chunk_jvp_b = _compiled_chunks(options)
+    tan_b = None
+    if tangents is not None:
+        tan_params_b = stack([jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), t) for t in tangents])
+        n_dir = jax.tree_util.tree_leaves(tan_params_b)[0].shape[1]
+        tan_b = put(jax.tree_util.tree_map(lambda x: jnp.zeros((B, n_dir) + x.shape[1:], dtype), state_b))
+        tan_params_b = put(tan_params_b)
+
+    rows = [dict() for _ in range(B)]
+    tan_rows = [dict() for _ in range(B)]
+    n_rebuilds = 0
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=100, unit="%", desc="sintering")
+    total_steps = np.zeros(B, int)
+    while True:
+        if tan_b is None:
+            state_b, aux_b, rec = chunk_b(state_b, aux_b, params_b, data_b, idx_b)
+        else:
+            (state_b, rec), (tan_b, rec_t), aux_b = chunk_jvp_b(state_b, aux_b, params_b, data_b, idx_b,
+                                                                tan_b, tan_params_b)
+        valid = np.asarray(rec["valid"])
+        cols = _record_columns(jax.device_get(rec))
+        tcols = _record_columns(jax.device_get(rec_t)) if tan_b is not None else None
+        for b in range(B):
+            new = {k: v[b][valid[b]] for k, v in cols.items()}
+            for k, v in new.items():
+                rows[b].setdefault(k, []).append(v)
+            if tcols is not None:
+                for k, v in tcols.items():
+                    if np.asarray(v).dtype.kind == "f":
+                        tan_rows[b].setdefault(k, []).append(np.asarray(v)[b][:, valid[b]])
+            if on_chunk is not None and valid[b].any():
+                on_chunk(b, new, jax.tree_util.tree_map(lambda x: x[b], state_b), ever_keys_of(b, idx_b, aux_b))
+        total_steps += valid.sum(axis=1)
+        done = np.asarray(aux_b.done) | (total_steps >= np.array([s.max_steps for s in stops]))
+        frozen = np.asarray(aux_b.frozen)
+        if bar is not None:
+            last = [r["relative_density"][-1][-1] if r.get("relative_density") and len(r["relative_density"][-1]) else np.nan
+                    for r in rows]
+            bar.set_postfix(density=f"{np.nanmean(last):.4f}", steps=int(total_steps.sum()))
+            frac = min(100, int(100 * np.mean([_progress(rows[b], stops[b], data_list[b]) for b in range(B)])))
+            bar.update(max(0, frac - bar.n))
+        if done.all():
+            break
+        if frozen.any():
+            n_rebuilds += 1
+            new_lists = list(lists)
+            for b in np.flatnonzero(frozen & ~done):
+                st = jax.tree_util.tree_map(lambda x: x[b], state_b)
+                new_lists[b] = nbr.rebuild(st.s, st.H, lists[b])
+            need = max(int(nb.idx.shape[1]) for nb in new_lists)
+            occupancy_grew = need > capacity
+            if occupancy_grew:
+                capacity = int(need)
+            idx_np = np.asarray(idx_b)
+            ever_np = np.asarray(aux_b.ever)
+            idx_list, ever_list, outside = [], [], []
+            for b in range(B):
+                if (frozen[b] and not done[b]) or occupancy_grew:
+                    i, e, o = fresh_idx_and_ever(b, new_lists[b], idx_np[b], ever_np[b])
+                else:
+                    i = idx_np[b]
+                    e = ever_np[b]
+                    o = int(np.asarray(data_b.opened_outside)[b])
+                idx_list.append(i); ever_list.append(e); outside.append(o)
+            lists = new_lists
+            idx_b = put(jnp.asarray(np.stack(idx_list)))
+            s_ref = jnp.where(jnp.asarray(frozen)[:, None, None], state_b.s, aux_b.s_ref)
+            H_ref = jnp.where(jnp.asarray(frozen)[:, None, None], state_b.H, aux_b.H_ref)
+            aux_b = aux_b._replace(ever=jnp.asarray(np.stack(ever_list)), s_ref=s_ref, H_ref=H_ref,
+                                   frozen=jnp.zeros_like(aux_b.frozen))
+            data_b = put(data_b._replace(opened_outside=jnp.asarray(outside, jnp.int32)))
+            aux_b = put(aux_b)
+    if bar is not None:
+        bar.close()
+
+    results = []
+    for b in range(B):
+        obs = {k: np.concatenate(v) for k, v in rows[b].items()}
+        # append the final state as the last row of the state observables
+        st = jax.tree_util.tree_map(lambda x: x[b], state_b)
+        obs = _append_final(obs, st, data_list[b])
+        tang = None
+        final_t = None
+        if tan_b is not None:
+            tang = {k: np.concatenate(v, axis=1) for k, v in tan_rows[b].items()}
+            final_t = jax.tree_util.tree_map(lambda x: x[b], tan_b)
+            tang = _append_final_tangent(tang, st, final_t, data_list[b])
+        H = np.asarray(st.H)
+        final_packing = Packing(np.asarray(st.s) @ H.T, packings[b].radii_m, H, packings[b].materials,
+                                packings[b].material_names)
+        results.append(RunResult(obs, st, final_packing, int(total_steps[b]), n_rebuilds, nbr.reallocations,
+                                 tang, final_t, np.union1d(ever_keys[b], ever_keys_of(b, idx_b, aux_b))))
+    return results
+
+
+# jax-md's periodic_general displacement takes the current cell as the ``box`` keyword, so one
+# function serves every cell; the compiled chunks are then cached by the (static) options.
+_DISPLACEMENT, _ = space.periodic_general(jnp.eye(3), fractional_coordinates=True)
+
+
+@functools.lru_cache(maxsize=16)
+def _compiled_chunks(options: StepOptions):
+    """(chunk_b, chunk_jvp_b): jit(vmap) of a chunk over variants, and its forward-mode version."""
+    chunk = engine.make_chunk(_DISPLACEMENT, options)
+    chunk_b = jax.jit(jax.vmap(chunk))
+
+    def chunk_jvp_one(st, ax, pr, dt, ix, st_t, pr_t):
+        def f(s, p):
+            s2, a2, rec = chunk(s, ax, p, dt, ix)
+            return (s2, rec), a2
+
+        def one_dir(s_t, p_t):
+            return jax.jvp(f, (st, pr), (s_t, p_t), has_aux=True)
+
+        # primal outputs do not depend on the direction, but the CG iteration counts of the
+        # tangent solves make them batched: keep direction 0 of every primal output
+        primal, tang, aux = jax.vmap(one_dir)(st_t, pr_t)
+        first = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
+        return first(primal), tang, first(aux)
+
+    return chunk_b, jax.jit(jax.vmap(chunk_jvp_one))
+
+
+def _batch_sharder(B: int):
+    """device_put every leaf with its leading (variant) axis sharded over all devices, if they divide B."""
+    devices = jax.devices()
+    if len(devices) < 2 or B % len(devices) != 0:
+        return lambda tree: tree
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    mesh = Mesh(np.array(devices), ("variant",))
+    sharding = NamedSharding(mesh, PartitionSpec("variant"))
+    return lambda tree: jax.tree_util.tree_map(lambda x: jax.device_put(x, sharding), tree)
+
+
+def ever_keys_of(b, idx_b, aux_b):
+    keys, ok = _pair_keys(np.asarray(idx_b[b]), aux_b.s_ref.shape[1])
+    return keys[np.asarray(aux_b.ever[b])[ok]]
+
+
+def _progress(rows, stop, data):
+    if not rows.get("time_s"):
+        return 0.0
+    t = rows["time_s"][-1][-1] if len(rows["time_s"][-1]) else 0.0
+    rho = rows["relative_density"][-1][-1] if len(rows["relative_density"][-1]) else 0.0
+    f = 0.0
+    if np.isfinite(float(data.t_end)):
+        f = max(f, t / float(data.t_end))
+    if stop.density is not None:
+        rho0 = rows["relative_density"][0][0] if len(rows["relative_density"][0]) else rho
+        f = max(f, (rho - rho0) / max(stop.density - rho0, 1e-12))
+    return float(np.clip(f, 0, 1))
+
+
+def _final_state_values(st: State, data: RunData):
+    H = st.H
+    rho = engine.relative_density(H, data.radii)
+    strain = jnp.log(jnp.linalg.norm(H, axis=0) / jnp.linalg.norm(data.H0, axis=0))
+    return dict(time_s=st.t, theta=st.theta, relative_density=rho, strain_xx=strain[0], strain_yy=strain[1],
+                strain_zz=strain[2])
+
+
+def _append_final(obs, st, data):
+    vals = _final_state_values(st, data)
+    out = {}
+    for k, v in obs.items():
+        if k in vals:
+            out[k] = np.append(v, float(vals[k]))
+        elif k == "temperature_K":
+            T, _, _ = engine.schedule_segment(st.t, data.sched_t, data.sched_T)
+            out[k] = np.append(v, float(T))
+        else:
+            out[k] = np.append(v, v[-1] if v.size else np.nan)
+    return out
+
+
+def _append_final_tangent(tang, st, st_t, data):
+    def f(s):
+        return _final_state_values(s, data)
+
+    _, jv = jax.vmap(lambda t: jax.jvp(f, (st,), (t,)), out_axes=(None, 0))(st_t)
+    out = {}
+    for k, v in tang.items():
+        if k in jv:
+            out[k] = np.concatenate([v, np.asarray(jv[k])[:, None]], axis=1)
+        else:
+            out[k] = np.concatenate([v, v[:, -1:]], axis=1)
+    return out
+
+
+def simulate(packing: Packing, params: SinterParams, schedule: Schedule, cell: CellControl = CellControl(),
+             stop: StopCondition = StopCondition(), options: StepOptions = StepOptions(), *, tangents=None,
+             dtype=jnp.float64, progress: bool = False, on_chunk: Callable | None = None,
+             initial_state: State | None = None, initial_ever_keys=None) -> RunResult:
+    """Run one packing (see :func:`simulate_batch`)."""
+    return simulate_batch([packing], [params], [schedule], cell, stop, options,
+                          tangents=None if tangents is None else [tangents], dtype=dtype, progress=progress,
+                          on_chunk=on_chunk, initial_states=None if initial_state is None else [initial_state],
+                          initial_ever_keys=None if initial_ever_keys is None else [initial_ever_keys])[0]

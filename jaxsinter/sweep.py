@@ -1,0 +1,444 @@
+"""Parameter sweeps of the MLCC electrode: variants x packing seeds in one batched computation.
+
+A sweep is a base configuration (TOML, sections below) plus ``vary`` lists
+(``name -> [v1, v2, ...]``) and a number of packing seeds. Variants are the Cartesian
+product of the vary lists; each variant is run on every seed (seeds ``packing.seed`` ...
+``packing.seed + seeds - 1``). All variants that share a particle count run in ONE
+:func:`jaxsinter.simulate.simulate_batch` call (schedules of different length are padded
+by simulate_batch, and every variant stops at the end of its own schedule). Packings of
+the same packing parameters but different seeds draw slightly different particle counts;
+they are equalised (``equalise_seeds``, default on) by removing BaTiO3-layer particles
+nearest the BT mid-plane (the plane farthest from the electrode) from the larger ones, so
+that a heating-rate sweep over several seeds is a single batch. Variants that change the
+packing composition (additive, thicknesses) differ in particle count by far more than a
+few BT particles and form their own batch (the engine needs equal N within a batch).
+
+Config sections (all optional; defaults in ``DEFAULT_CONFIG``)::
+
+    [packing]   seed, ni_thickness (Ni diameters), bt_thickness (BT diameters),
+                bt_additive (volume fraction of the Ni layer), lateral_size_um, relative_density
+    [schedule]  heating_rate (K/min), T_start_C, T_end_C, hold_s
+    [model]     constrained (bool), and any field of jaxsinter.mlcc.MLCCModel
+    [numerics]  max_delta_fraction, chunk_steps, cg_tol, pixel_fraction (pixel / min Ni radius)
+
+Vary names: any key of the sections above (bare name, e.g. ``heating_rate``,
+``bt_additive``, ``ni_thickness``, ``T_end_C``, ``ni_bt_gamma_s``); ``bt_additive`` may be
+written ``bt_additive_volume_fraction``.
+
+Output (HDF5, one file): ``/variants/<name>`` (B,) arrays of every varied name plus
+``seed``; ``/results/discontinuity``, ``final_density``, ``n_holes``, ``n_opened``,
+``n_steps``, ``theta_ni`` (B,); hole areas ragged as ``/results/hole_areas_m2`` with
+``/results/hole_offsets`` (B+1,); time series (B, K) NaN-padded under ``/series``
+(``time_s``, ``temperature_K``, ``relative_density``, ``discontinuity`` after every chunk);
+attributes ``config`` (TOML/JSON text) and ``vary`` (JSON).
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+import itertools
+import json
+import time
+
+import numpy as np
+
+from .errors import InputError
+
+DEFAULT_CONFIG = {
+    "packing": dict(seed=0, ni_thickness=2.5, bt_thickness=2.0, bt_additive=0.0, lateral_size_um=3.5,
+                    relative_density=0.6),
+    "schedule": dict(heating_rate=10.0, T_start_C=500.0, T_end_C=1150.0, hold_s=0.0),
+    "model": dict(constrained=True),
+    "numerics": dict(max_delta_fraction=0.03, chunk_steps=100, cg_tol=1e-8, pixel_fraction=0.125),
+}
+ALIASES = {"bt_additive_volume_fraction": "bt_additive", "ni_thickness_diameters": "ni_thickness",
+           "bt_thickness_diameters": "bt_thickness", "rate": "heating_rate"}
+PACKING_KEYS = ("seed", "ni_thickness", "bt_thickness", "bt_additive", "lateral_size_um", "relative_density")
+
+
+def _model_fields():
+    from .mlcc import MLCCModel
+
+    return [f.name for f in dataclasses.fields(MLCCModel)]
+
+
+def load_config(path_or_dict=None) -> dict:
+    """Merge a TOML file (or dict) over ``DEFAULT_CONFIG``; unknown keys raise :class:`InputError`."""
+    cfg = copy.deepcopy(DEFAULT_CONFIG)
+    if path_or_dict is None:
+        return cfg
+    if isinstance(path_or_dict, dict):
+        user = path_or_dict
+    else:
+        import tomllib
+
+        try:
+            with open(path_or_dict, "rb") as f:
+                user = tomllib.load(f)
+        except FileNotFoundError:
+            raise InputError("config", str(path_or_dict), "file not found") from None
+        except tomllib.TOMLDecodeError as e:
+            raise InputError("config", str(path_or_dict), f"not valid TOML: {e}") from None
+    allowed_model = set(_model_fields()) | {"constrained"}
+    for sec, vals in user.items():
+        if sec not in cfg:
+            raise InputError(f"config[{sec}]", sec, f"unknown section; use {sorted(cfg)}")
+        if not isinstance(vals, dict):
+            raise InputError(f"config[{sec}]", vals, "must be a table")
+        for k, v in vals.items():
+            k = ALIASES.get(k, k)
+            ok = (k in allowed_model) if sec == "model" else (k in cfg[sec])
+            if not ok:
+                raise InputError(f"config[{sec}].{k}", v, "unknown key")
+            cfg[sec][k] = v
+    return cfg
+
+
+def _section_of(name: str, cfg: dict) -> str:
+    for sec in ("packing", "schedule", "numerics"):
+        if name in cfg[sec]:
+            return sec
+    if name in set(_model_fields()) | {"constrained"}:
+        return "model"
+    raise InputError("vary", name, "unknown parameter; use a key of [packing], [schedule], [model] or [numerics]")
+
+
+def parse_vary(items) -> dict:
+    """``["heating_rate=5,10", "bt_additive=0,0.1"]`` -> ``{"heating_rate": [5.0, 10.0], ...}``."""
+    out = {}
+    for it in items or []:
+        if "=" not in it:
+            raise InputError("--vary", it, "expected name=v1,v2,...")
+        name, vals = it.split("=", 1)
+        name = ALIASES.get(name.strip(), name.strip())
+        try:
+            values = [_parse_value(v) for v in vals.split(",") if v.strip() != ""]
+        except ValueError:
+            raise InputError(f"--vary {name}", vals, "values must be numbers or true/false") from None
+        if not values:
+            raise InputError(f"--vary {name}", vals, "no values")
+        if name in out:
+            raise InputError("--vary", name, "given twice")
+        out[name] = values
+    return out
+
+
+def _parse_value(v):
+    v = v.strip()
+    if v.lower() in ("true", "false"):
+        return v.lower() == "true"
+    return float(v)
+
+
+@dataclasses.dataclass
+class Variant:
+    """One run: the varied values and the packing seed, and the resolved configuration."""
+
+    values: dict
+    seed: int
+    config: dict
+
+
+def build_variants(cfg: dict, vary: dict, seeds: int = 1) -> list[Variant]:
+    """Cartesian product of ``vary`` (in the given order), each on ``seeds`` packing seeds."""
+    seeds = int(seeds)
+    if seeds < 1:
+        raise InputError("--seeds", seeds, "need at least one seed")
+    names = list(vary)
+    for n in names:
+        _section_of(n, cfg)
+    out = []
+    base_seed = int(cfg["packing"]["seed"])
+    for combo in itertools.product(*[vary[n] for n in names]):
+        for k in range(seeds):
+            c = copy.deepcopy(cfg)
+            vals = dict(zip(names, combo))
+            for n, v in vals.items():
+                c[_section_of(n, cfg)][n] = v
+            c["packing"]["seed"] = base_seed + k
+            out.append(Variant(vals, base_seed + k, c))
+    return out
+
+
+def _packing_key(c):
+    return tuple((k, float(c["packing"][k])) for k in PACKING_KEYS)
+
+
+def make_packing(c):
+    from .mlcc import make_layer
+
+    p = c["packing"]
+    return make_layer(seed=int(p["seed"]), ni_thickness_diameters=float(p["ni_thickness"]),
+                      bt_thickness_diameters=float(p["bt_thickness"]), bt_additive=float(p["bt_additive"]),
+                      lateral_size_um=float(p["lateral_size_um"]), relative_density=float(p["relative_density"]))[0]
+
+
+def trim_bt_layer(packing, n_target: int):
+    """Remove BT-layer particles nearest the BT mid-plane until the packing has ``n_target`` particles.
+
+    The Ni layer (Ni and additive particles inside it) is untouched. Returns a new Packing.
+    """
+    from .particles import Packing
+
+    k = packing.n - int(n_target)
+    if k <= 0:
+        return packing
+    ni = packing.materials == 0
+    s = packing.fractional_positions()
+    zc = np.mean(s[ni, 2])  # Ni layer centre (no wrap: generate_mlcc_layer keeps it inside)
+    z_mid = np.mod(zc + 0.5, 1.0)
+    zmin, zmax = s[ni, 2].min(), s[ni, 2].max()
+    cand = np.flatnonzero((~ni) & ((s[:, 2] < zmin) | (s[:, 2] > zmax)))
+    if cand.size < k:
+        raise InputError("equalise_seeds", k, "not enough BT-layer particles to equalise particle counts")
+    dz = np.abs(s[cand, 2] - z_mid)
+    dz = np.minimum(dz, 1 - dz)
+    drop = cand[np.argsort(dz, kind="stable")[:k]]
+    keep = np.setdiff1d(np.arange(packing.n), drop)
+    return Packing(packing.positions_m[keep], packing.radii_m[keep], packing.cell_m, packing.materials[keep],
+                   packing.material_names)
+
+
+@dataclasses.dataclass
+class SweepResult:
+    """Per-variant arrays (B,) and ragged hole sizes; see the module docstring for the file layout."""
+
+    variants: list
+    vary: dict
+    config: dict
+    discontinuity: np.ndarray
+    final_density: np.ndarray
+    n_holes: np.ndarray
+    n_opened: np.ndarray
+    n_steps: np.ndarray
+    theta_ni: np.ndarray
+    hole_areas_m2: list
+    series: list
+    final_packings: list
+    wall_s: float = 0.0
+    n_batches: int = 0
+
+    def values(self, name):
+        if name == "seed":
+            return np.array([v.seed for v in self.variants])
+        return np.array([v.values[name] for v in self.variants], dtype=float)
+
+    def summary(self, quantity="discontinuity"):
+        """Rows {varied values..., mean, std, n} over seeds (std with ddof=1 when n > 1)."""
+        data = getattr(self, quantity)
+        groups = {}
+        for v, x in zip(self.variants, data):
+            groups.setdefault(tuple(v.values.get(n) for n in self.vary), []).append(float(x))
+        rows = []
+        for key, xs in groups.items():
+            xs = np.asarray(xs)
+            rows.append(dict(zip(self.vary, key), mean=float(xs.mean()),
+                             std=float(xs.std(ddof=1)) if xs.size > 1 else 0.0, n=int(xs.size)))
+        return rows
+
+
+def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: bool = True, shard: bool = True,
+              equalise_seeds: bool = True, track: bool = True, progress: bool = False) -> SweepResult:
+    """Build and run the sweep. ``batch=False`` runs the variants one after another (reference)."""
+    import jax.numpy as jnp
+
+    from .discontinuity import DiscontinuityTracker, discontinuity
+    from .engine import StepOptions
+    from .mlcc import MLCCModel, mlcc_cell, mlcc_schedule, theta_ni_at_end
+    from .simulate import StopCondition, simulate_batch
+
+    vary = dict(vary or {})
+    t0 = time.perf_counter()
+    variants = build_variants(cfg, vary, seeds)
+    # packings, generated once per distinct packing key
+    cache = {}
+    for v in variants:
+        key = _packing_key(v.config)
+        if key not in cache:
+            cache[key] = make_packing(v.config)
+    if equalise_seeds:
+        by_comp = {}
+        for key in cache:
+            comp = tuple(kv for kv in key if kv[0] != "seed")
+            by_comp.setdefault(comp, []).append(key)
+        for comp, keys in by_comp.items():
+            n_min = min(cache[k].n for k in keys)
+            for k in keys:
+                cache[k] = trim_bt_layer(cache[k], n_min)
+    packs, params, scheds, cells = [], [], [], []
+    model_names = set(_model_fields())
+    for v in variants:
+        c = v.config
+        packs.append(cache[_packing_key(c)])
+        m = MLCCModel(**{k: float(x) for k, x in c["model"].items() if k in model_names})
+        params.append(m.params())
+        s = c["schedule"]
+        scheds.append(mlcc_schedule(float(s["heating_rate"]), float(s["T_end_C"]), float(s["T_start_C"]),
+                                    float(s["hold_s"])))
+        cells.append(mlcc_cell(bool(c["model"].get("constrained", True))))
+    num = cfg["numerics"]
+    opts = StepOptions(max_delta_fraction=float(num["max_delta_fraction"]), chunk_steps=int(num["chunk_steps"]),
+                       cg_tol=float(num["cg_tol"]))
+    pixel = lambda p: float(num["pixel_fraction"]) * float(p.radii_m[p.materials == 0].min())  # noqa: E731
+    # group variants into batches of equal particle count (and equal numerics)
+    groups = {}
+    for b, p in enumerate(packs):
+        groups.setdefault(p.n if batch else ("seq", b), []).append(b)
+    results = [None] * len(variants)
+    series = [None] * len(variants)
+    for key, idx in groups.items():
+        tr = DiscontinuityTracker([packs[b] for b in idx], pixel_size_m=pixel(packs[idx[0]])) if track else None
+        res = simulate_batch([packs[b] for b in idx], [params[b] for b in idx], [scheds[b] for b in idx],
+                             [cells[b] for b in idx], StopCondition(), opts, dtype=jnp.float64,
+                             on_chunk=tr, progress=progress, shard=shard)
+        for k, b in enumerate(idx):
+            results[b] = res[k]
+            o = res[k].observables
+            ser = dict(time_s=o["time_s"], temperature_K=o["temperature_K"], relative_density=o["relative_density"])
+            if tr is not None:
+                a = tr.arrays(k)
+                ser.update(chunk_time_s=a["time_s"], discontinuity=a["discontinuity"])
+            series[b] = ser
+    disc, holes, nh = [], [], []
+    for b, r in enumerate(results):
+        d = discontinuity(r.final_packing, "Ni", pixel_size_m=pixel(packs[b]))
+        disc.append(d.discontinuity)
+        holes.append(d.hole_areas_m2)
+        nh.append(d.n_holes)
+    out = SweepResult(
+        variants=variants, vary=vary, config=cfg, discontinuity=np.array(disc),
+        final_density=np.array([r.observables["relative_density"][-1] for r in results]),
+        n_holes=np.array(nh), n_opened=np.array([r.observables["n_opened"][-1] for r in results]),
+        n_steps=np.array([r.n_steps for r in results]),
+        theta_ni=np.array([theta_ni_at_end(s, MLCCModel(**{k: float(x) for k, x in v.config["model"].items()
+                                                           if k in model_names}))
+                           for s, v in zip(scheds, variants)]),
+        hole_areas_m2=holes, series=series, final_packings=[r.final_packing for r in results],
+        wall_s=time.perf_counter() - t0, n_batches=len(groups))
+    out._results = results
+    return out
+
+
+def write_sweep_h5(path, res: SweepResult) -> None:
+    """Write the sweep to one HDF5 file (layout: module docstring)."""
+    import h5py
+
+    with h5py.File(path, "w") as f:
+        f.attrs["config"] = json.dumps(res.config)
+        f.attrs["vary"] = json.dumps(res.vary)
+        f.attrs["wall_s"] = res.wall_s
+        f.attrs["n_batches"] = res.n_batches
+        g = f.create_group("variants")
+        for n in res.vary:
+            g.create_dataset(n, data=res.values(n))
+        g.create_dataset("seed", data=res.values("seed"))
+        r = f.create_group("results")
+        for n in ("discontinuity", "final_density", "n_holes", "n_opened", "n_steps", "theta_ni"):
+            r.create_dataset(n, data=np.asarray(getattr(res, n)))
+        r["discontinuity"].attrs["units"] = "1 (area fraction of the electrode plane not covered by Ni)"
+        r["theta_ni"].attrs["units"] = "m^6/J"
+        r.create_dataset("hole_areas_m2", data=np.concatenate(res.hole_areas_m2) if res.hole_areas_m2 else [])
+        r.create_dataset("hole_offsets", data=np.cumsum([0] + [h.size for h in res.hole_areas_m2]))
+        s = f.create_group("series")
+        for name in ("time_s", "temperature_K", "relative_density", "chunk_time_s", "discontinuity"):
+            rows = [ser.get(name) for ser in res.series]
+            if any(x is None for x in rows):
+                continue
+            K = max(len(x) for x in rows)
+            arr = np.full((len(rows), K), np.nan)
+            for b, x in enumerate(rows):
+                arr[b, :len(x)] = x
+            s.create_dataset(name, data=arr)
+
+
+def read_sweep_h5(path) -> dict:
+    """Read a sweep file back into plain arrays: {variants: {...}, results: {...}, series: {...}, vary, config}."""
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        out = dict(vary=json.loads(f.attrs["vary"]), config=json.loads(f.attrs["config"]),
+                   variants={k: f["variants"][k][()] for k in f["variants"]},
+                   results={k: f["results"][k][()] for k in f["results"]},
+                   series={k: f["series"][k][()] for k in f["series"]})
+    off = out["results"]["hole_offsets"]
+    ha = out["results"]["hole_areas_m2"]
+    out["holes"] = [ha[off[b]:off[b + 1]] for b in range(len(off) - 1)]
+    return out
+
+
+def summarise_arrays(variants: dict, values: np.ndarray, names) -> list[dict]:
+    """Mean/std over seeds of ``values`` grouped by the varied ``names`` (arrays from read_sweep_h5)."""
+    keys = list(zip(*[variants[n] for n in names])) if names else [()] * len(values)
+    groups = {}
+    for k, x in zip(keys, values):
+        groups.setdefault(tuple(float(v) for v in k), []).append(float(x))
+    rows = []
+    for k in sorted(groups):
+        xs = np.asarray(groups[k])
+        rows.append(dict(zip(names, k), mean=float(xs.mean()), std=float(xs.std(ddof=1)) if xs.size > 1 else 0.0,
+                         n=int(xs.size)))
+    return rows
+
+
+def plot_sweep(data, path, x="heating_rate", group=None):
+    """Discontinuity (%) against ``x`` (log axis for heating rate), one curve per value of ``group``,
+    mean +- std over seeds. ``data`` is a SweepResult or the dict of :func:`read_sweep_h5`."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    if isinstance(data, SweepResult):
+        variants = {n: data.values(n) for n in data.vary}
+        values = data.discontinuity
+        names = list(data.vary)
+    else:
+        variants = data["variants"]
+        values = data["results"]["discontinuity"]
+        names = list(data["vary"])
+    if x not in names:
+        raise InputError("plot x", x, f"not a varied parameter {names}")
+    others = [n for n in names if n != x]
+    group = group if group is not None else (others[0] if others else None)
+    rows = summarise_arrays(variants, values, [x] + ([group] if group else []))
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    gvals = sorted({r[group] for r in rows}) if group else [None]
+    for g in gvals:
+        rr = sorted([r for r in rows if group is None or r[group] == g], key=lambda r: r[x])
+        xs = [r[x] for r in rr]
+        ax.errorbar(xs, [100 * r["mean"] for r in rr], yerr=[100 * r["std"] for r in rr], marker="o", capsize=3,
+                    label=f"{group} = {g:g}" if group else None)
+    if x == "heating_rate":
+        ax.set_xscale("log")
+        ax.set_xlabel("heating rate (K/min)")
+    else:
+        ax.set_xlabel(x)
+    ax.set_ylabel("discontinuity (%)")
+    n = max(r["n"] for r in rows)
+    ax.set_title(f"Ni electrode discontinuity (mean ± std, {n} seeds)")
+    if group:
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def max_difference(a: SweepResult, b: SweepResult) -> dict:
+    """Largest differences between two sweeps of the same variants (final positions, cells, observables)."""
+    dpos = dcell = dobs = 0.0
+    for ra, rb in zip(a._results, b._results):
+        pa, pb = ra.final_packing, rb.final_packing
+        L = float(np.abs(np.diag(pa.cell_m)).max())
+        ds = np.asarray(ra.final_state.s) - np.asarray(rb.final_state.s)
+        ds -= np.round(ds)
+        dpos = max(dpos, float(np.abs(ds).max()))
+        dcell = max(dcell, float(np.abs(pa.cell_m - pb.cell_m).max() / L))
+        for k in ("relative_density", "time_s", "n_contacts"):
+            xa, xb = ra.observables[k], rb.observables[k]
+            if xa.shape != xb.shape:
+                return dict(positions=np.inf, cell=np.inf, observables=np.inf, discontinuity=np.inf)
+            scale = max(1.0, float(np.abs(xa).max()))
+            dobs = max(dobs, float(np.abs(xa - xb).max() / scale))
+    return dict(positions=dpos, cell=dcell, observables=dobs,
+                discontinuity=float(np.abs(a.discontinuity - b.discontinuity).max()))

@@ -1,0 +1,58 @@
+"""``jaxsinter sweep CONFIG.toml --vary heating_rate=5,10,20,50 --vary bt_additive=0,0.1 --seeds 3 --out SWEEP.h5``.
+
+Runs :func:`jaxsinter.sweep.run_sweep` (all variants of equal particle count in one
+batched ``simulate_batch`` call), writes the HDF5 file and, with ``--plot PNG``, the
+discontinuity-against-heating-rate figure (mean +- std over seeds). Prints one line per
+variant group (mean +- std of the discontinuity). Exit status 0 on success, 2 on bad input.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .errors import InputError
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="jaxsinter sweep", description="MLCC electrode sweep (batched variants).")
+    ap.add_argument("config", help="base TOML config (sections packing, schedule, model, numerics)")
+    ap.add_argument("--vary", action="append", default=[], metavar="NAME=V1,V2,...",
+                    help="parameter to vary (repeatable), e.g. heating_rate=5,10,20,50 or bt_additive=0,0.1")
+    ap.add_argument("--seeds", type=int, default=1, help="packing seeds per variant (default 1)")
+    ap.add_argument("--out", required=True, help="output HDF5 file")
+    ap.add_argument("--plot", default=None, help="write the discontinuity figure to this PNG")
+    ap.add_argument("--sequential", action="store_true", help="run variants one after another (reference)")
+    ap.add_argument("--no-shard", action="store_true", help="do not shard the variant axis over devices")
+    ap.add_argument("--progress", action="store_true")
+    return ap
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from . import sweep
+
+    try:
+        cfg = sweep.load_config(args.config)
+        vary = sweep.parse_vary(args.vary)
+        res = sweep.run_sweep(cfg, vary, args.seeds, batch=not args.sequential, shard=not args.no_shard,
+                              progress=args.progress)
+        sweep.write_sweep_h5(args.out, res)
+        if args.plot:
+            x = "heating_rate" if "heating_rate" in vary else (list(vary)[0] if vary else None)
+            if x is not None:
+                sweep.plot_sweep(res, args.plot, x=x)
+    except InputError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for row in res.summary():
+        keys = ", ".join(f"{k}={row[k]:g}" for k in vary)
+        print(f"{keys or 'base'}: discontinuity {100 * row['mean']:.2f} ± {100 * row['std']:.2f} % (n={row['n']})")
+    print(f"{len(res.variants)} runs in {res.n_batches} batch(es), {res.wall_s:.1f} s -> {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,23 @@
+"""Shared test fixtures: reference data paths and tiny packings (SI units)."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from jaxsinter.particles import Packing
+
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+DP3D_CU400 = SHARED / "reference" / "dp3d_cu400"
+
+
+def pair_packing(R1: float, R2: float, a0_over_Rmin: float, box_factor: float = 8.0) -> Packing:
+    """Two spheres along x with initial neck a0 (a^2 = 4 R* delta) in a cubic cell far larger than the pair."""
+    R_star = R1 * R2 / (R1 + R2)
+    a0 = a0_over_Rmin * min(R1, R2)
+    delta0 = a0**2 / (4 * R_star)
+    L = box_factor * (R1 + R2)
+    c = np.array([L / 2, L / 2, L / 2])
+    d = R1 + R2 - delta0
+    pos = np.array([c - [d * R2 / (R1 + R2), 0, 0], c + [d * R1 / (R1 + R2), 0, 0]])
+    return Packing(pos, np.array([R1, R2]), np.eye(3) * L, np.zeros(2, int), ("Cu",))

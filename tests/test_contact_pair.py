@@ -1,0 +1,136 @@
+"""Free pair, tangential force and Arrhenius checks with known answers (PHYSICS.md section 5)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy import integrate
+
+from jaxsinter import params as P
+from jaxsinter import rate_problem as rp
+from jaxsinter.engine import StepOptions
+from jaxsinter.schedule import isothermal
+from jaxsinter.simulate import CellControl, StopCondition, simulate
+
+from helpers import pair_packing
+
+T_K = 1323.15
+PSI = np.deg2rad(150.0)
+FIXED_CELL = CellControl(stress_controlled=(False,) * 6)
+
+
+def cu_params(T_ref=T_K, eta=0.01):
+    return P.params_from_materials([P.COPPER._replace(psi_deg=150.0)], T_ref_K=T_ref, eta=eta)
+
+
+def exact_time(a, a0, R_star, gamma, delta_b, psi=PSI):
+    """t(a) = (16 Delta_b R* gamma)^-1 int_a0^a x^5 / (A + B x) dx (PHYSICS.md section 5)."""
+    A = 8 * R_star * (1 - np.cos(psi / 2))
+    B = np.sin(psi / 2)
+    vals = [integrate.quad(lambda x: x**5 / (A + B * x), a0, ai, epsrel=1e-12)[0] for ai in np.atleast_1d(a)]
+    return np.array(vals) / (16 * delta_b * R_star * gamma)
+
+
+def run_pair(R1, R2, a0_rel, t_end, T=T_K, frac=0.005, params=None):
+    pk = pair_packing(R1, R2, a0_rel)
+    pr = params if params is not None else cu_params()
+    res = simulate(pk, pr, isothermal(T, t_end), FIXED_CELL, StopCondition(time_s=t_end),
+                   StepOptions(rotations=False, max_delta_fraction=frac, delta_floor_fraction=1e-4,
+                                                                                chunk_steps=500))
+    o = res.observables
+    a = o["neck_ratio"][:-1] * min(R1, R2)
+    return o["time_s"][:-1], a, pk
+
+
+@pytest.mark.parametrize("ratio", [1.0, 3.0])
+def test_free_pair_matches_exact_solution(ratio):
+    R1 = 15e-6
+    R2 = ratio * R1
+    R_star = R1 * R2 / (R1 + R2)
+    delta_b = float(P.delta_b(T_K, P.COPPER.delta_D0b, P.COPPER.Q_b, P.COPPER.omega))
+    a0 = 0.01 * R1
+    # run until the neck reaches about 0.3 R_min: the exact solution gives the time
+    t_end = float(exact_time(0.3 * R1, a0, R_star, 1.72, delta_b)[0])
+    t, a, _ = run_pair(R1, R2, 0.01, t_end)
+    t_ex = exact_time(a, a0, R_star, 1.72, delta_b)
+    # compare a(t): invert the exact solution on the simulated times
+    keep = t > t_end * 1e-4  # at least three decades of time: [1e-4, 1] t_end
+    a_grid = np.geomspace(a0, 0.35 * R1, 4000)
+    t_grid = exact_time(a_grid, a0, R_star, 1.72, delta_b)
+    a_exact = np.interp(t[keep], t_grid, a_grid)
+    rel = np.abs(a[keep] / a_exact - 1)
+    assert np.log10(t[keep].max() / t[keep].min()) >= 3.0
+    assert rel.max() < 0.005, rel.max()
+    assert np.all(np.isfinite(t_ex))
+
+
+def test_small_neck_exponent_is_one_sixth():
+    R = 15e-6
+    t, a, _ = run_pair(R, R, 1e-3, 2.0)
+    sel = (a > 0.01 * R) & (a < 0.05 * R)
+    slope = np.polyfit(np.log(t[sel]), np.log(a[sel]), 1)[0]
+    assert abs(slope - 1 / 6) < 0.01, slope
+
+
+def test_neck_reaches_literature_value_at_600s():
+    """Cu, R = 15 um, psi = 150 deg, 1050 C: a/R about 0.30 at 600 s (PHYSICS.md section 5)."""
+    R = 15e-6
+    t, a, _ = run_pair(R, R, 0.01, 600.0, frac=0.01)
+    assert abs(a[-1] / R - 0.30) < 0.02, a[-1] / R
+
+
+def test_tangential_force_from_imposed_sliding():
+    """Impose a sliding velocity on one contact: the rate-problem operator returns T = -eta pi a^2 R*^2/(2 Delta_b) u."""
+    R1, R2, eta = 10e-6, 20e-6, 0.05
+    pk = pair_packing(R1, R2, 0.2)
+    delta_b = 3.7e-28
+    s = jnp.asarray(pk.fractional_positions())
+    H = jnp.asarray(pk.cell_m)
+    from jax_md import space
+    disp, _ = space.periodic_general(H, fractional_coordinates=True)
+    idx = jnp.array([[0], [1]])
+    coeff = lambda mi, mj: (1.72 + 0 * mi, PSI + 0 * mi, eta + 0 * mi, delta_b + 0 * mi)
+    c = rp.build_contacts(s, H, jnp.asarray(pk.radii_m), idx, jnp.zeros(2, int), coeff, disp)
+    u_slide = np.array([0.0, 3e-9, -2e-9])  # perpendicular to the pair axis (x)
+    w = jnp.zeros((3, 2)).at[:, 1].set(u_slide)
+    u = rp.Unknowns(w, jnp.zeros((3, 2)), jnp.zeros(6))
+    K = rp.make_matvec(c, 2, 1.0, 0.0, jnp.ones(6), False)
+    f_on_j = -np.asarray(K(u).w[:, 1])  # generalised force K u is minus the contact force
+    R_star = R1 * R2 / (R1 + R2)
+    d = float(np.linalg.norm(pk.positions_m[1] - pk.positions_m[0]))
+    a_sq = 4 * R_star * (R1 + R2 - d)
+    expected = -eta * np.pi * a_sq * R_star**2 / (2 * delta_b) * u_slide
+    np.testing.assert_allclose(f_on_j, expected, rtol=1e-12, atol=0)
+
+
+def test_contact_operator_transpose_is_exact():
+    """J^T of the hand-written scatter equals jax.linear_transpose of J (with rotations)."""
+    rng = np.random.default_rng(0)
+    N, Pn = 6, 9
+    l = jnp.asarray(rng.normal(size=(3, Pn)))
+    n = l / jnp.linalg.norm(l, axis=0)
+    i = jnp.asarray(rng.integers(0, N, Pn)); j = jnp.asarray((np.asarray(i) + 1 + rng.integers(0, N - 1, Pn)) % N)
+    z = jnp.zeros(Pn)
+    c = rp.Contacts(i, j, jnp.ones(Pn, bool), jnp.ones(Pn, bool), l, n, z, z + 1, z + 1, z + 0.5, z, z, z, z)
+    u0 = rp.Unknowns(jnp.zeros((3, N)), jnp.zeros((3, N)), jnp.zeros(6))
+    J = lambda u: rp.contact_velocity(u, c, 2.0, True)
+    JT = jax.linear_transpose(J, u0)
+    f = jnp.asarray(rng.normal(size=(3, Pn)))
+    (auto,) = JT(f)
+    mine = rp.contact_velocity_transpose(f, c, N, 2.0, True)
+    for x, y in zip(auto, mine):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), rtol=1e-12, atol=1e-12)
+
+
+def test_arrhenius_slope():
+    """ln(t_a / T) against 1/T has slope Q_b / R_g for the time t_a to reach a given neck."""
+    R = 15e-6
+    Q = P.COPPER.Q_b
+    temps = np.array([1173.15, 1273.15, 1373.15])
+    times = []
+    for T in temps:
+        delta_b = float(P.delta_b(T, P.COPPER.delta_D0b, Q, P.COPPER.omega))
+        t_end = float(exact_time(0.25 * R, 0.01 * R, R / 2, 1.72, delta_b)[0]) * 1.2
+        t, a, _ = run_pair(R, R, 0.01, t_end, T=T, frac=0.01)
+        times.append(np.interp(0.2 * R, a, t))
+    slope = np.polyfit(1 / temps, np.log(np.array(times) / temps), 1)[0]
+    assert abs(slope / (Q / P.R_GAS) - 1) < 2e-3, slope * P.R_GAS

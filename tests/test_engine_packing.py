@@ -1,0 +1,126 @@
+"""The dp3D copper packing under free sintering, derivatives and batching (float64)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsinter import params as P
+from jaxsinter.engine import StepOptions
+from jaxsinter.io_dp3d import read_coordinates
+from jaxsinter.rate_problem import VOIGT
+from jaxsinter.schedule import isothermal
+from jaxsinter.simulate import CellControl, StopCondition, simulate, simulate_batch
+
+from helpers import DP3D_CU400
+
+T_1100C = 1373.15
+GAMMA = 1.72
+
+
+@pytest.fixture(scope="module")
+def cu400():
+    return read_coordinates(DP3D_CU400 / "p400p6365R6p75")
+
+
+@pytest.fixture(scope="module")
+def cu_params():
+    return P.params_from_materials([P.COPPER], T_ref_K=T_1100C, eta=0.01)
+
+
+def _free_run(pk, pr, density, opts):
+    return simulate(pk, pr, isothermal(T_1100C, 1e5), CellControl.free(), StopCondition(density=density), opts)
+
+
+def _check_free_sintering(res, pk, rel_power=1e-6):
+    o = res.observables
+    scale = GAMMA / pk.radii_m.mean()
+    for k in VOIGT:
+        s = np.abs(o[f"stress_{k}_Pa"][:-1]).max()
+        assert s < 1e-3 * scale, (k, s / scale)
+    strains = np.array([o["strain_xx"][-1], o["strain_yy"][-1], o["strain_zz"][-1]])
+    assert np.all(strains < 0)
+    assert (strains.max() - strains.min()) / abs(strains.mean()) < 0.10, strains
+    p, d = o["sintering_power_W"][:-1], o["dissipation_W"][:-1]
+    assert np.max(np.abs(d - p) / np.abs(p)) < rel_power
+    # mass conservation: density from the cell volume equals the observable
+    assert abs(res.final_packing.relative_density - o["relative_density"][-1]) < 1e-12
+
+
+def test_dp3d_packing_free_sintering_partial(cu400, cu_params):
+    """Fast-suite version: 0.6365 -> 0.70 with rotations on (the default)."""
+    res = _free_run(cu400, cu_params, 0.70, StepOptions(cg_tol=1e-9))
+    assert res.observables["relative_density"][-1] >= 0.70
+    assert res.observables["n_contacts"][0] == 1243  # contacts of the dp3D packing (PHYSICS.md section 2)
+    _check_free_sintering(res, cu400)
+
+
+@pytest.mark.slow
+def test_dp3d_packing_free_sintering_to_090(cu400, cu_params):
+    res = _free_run(cu400, cu_params, 0.90, StepOptions(rotations=False, cg_tol=1e-9))
+    o = res.observables
+    assert o["relative_density"][-1] >= 0.90
+    assert 1600 < o["n_contacts"][-2] < 2000  # about 1 800 at 0.90 (PHYSICS.md section 2)
+    _check_free_sintering(res, cu400)
+
+
+@pytest.mark.slow
+def test_convergence_in_step_and_tolerance(cu400, cu_params):
+    """Halving the step and tightening the CG tolerance tenfold moves the curve by < 0.001 in density."""
+    base = _free_run(cu400, cu_params, 0.90, StepOptions(rotations=False))  # defaults: 0.05, 1e-6
+    fine = _free_run(cu400, cu_params, 0.90, StepOptions(rotations=False, max_delta_fraction=0.025, cg_tol=1e-7))
+    t = base.observables["time_s"]
+    t = t[t <= fine.observables["time_s"][-1]]
+    d = np.abs(base.at_times(t) - fine.at_times(t))
+    assert d.max() < 1e-3, d.max()
+    t90 = [np.interp(0.9, r.observables["relative_density"], r.observables["time_s"]) for r in (base, fine)]
+    assert abs(t90[0] / t90[1] - 1) < 0.01, t90
+
+
+@pytest.fixture(scope="module")
+def small_case(cu400, cu_params):
+    """A short time-limited run on the dp3D packing (final density depends on every parameter)."""
+    from jaxsinter.schedule import from_segments
+    # a ramp then a hold, so that Q_b matters: 1323 K -> 1373 K at 100 K/min, hold, stop at 40 s
+    return cu400, cu_params, from_segments(1323.15, [{"ramp_K_per_min": 100.0, "to_K": T_1100C},
+                                                     {"hold_s": 100.0}]), StopCondition(time_s=40.0)
+
+
+def _final_density(pk, pr, sched, stop, opts):
+    return simulate(pk, pr, sched, CellControl.free(), stop, opts).observables["relative_density"][-1]
+
+
+@pytest.mark.parametrize("leaf", ["log_delta_ref", "Q_b"])
+def test_jvp_matches_central_differences(small_case, leaf):
+    pk, pr, sched, stop = small_case
+    opts = StepOptions(rotations=False, cg_tol=1e-11)
+    zero = jax.tree_util.tree_map(jnp.zeros_like, pr)
+    direction = zero._replace(pair=zero.pair._replace(**{leaf: jnp.ones((1, 1))}))
+    tangent = jax.tree_util.tree_map(lambda x: x[None], direction)
+    res = simulate(pk, pr, sched, CellControl.free(), stop, opts, tangents=tangent)
+    jvp = res.tangents["relative_density"][0, -1]
+    h = 1e-4 if leaf == "log_delta_ref" else 10.0  # J/mol
+
+    def shifted(sign):
+        return pr._replace(pair=pr.pair._replace(**{leaf: getattr(pr.pair, leaf) + sign * h}))
+
+    fd = (_final_density(pk, shifted(+1), sched, stop, opts) - _final_density(pk, shifted(-1), sched, stop, opts)) / (2 * h)
+    assert abs(jvp) > 0
+    assert abs(jvp / fd - 1) < 1e-4, (jvp, fd)
+
+
+def test_vmap_over_parameter_sets_equals_loop(small_case):
+    pk, pr, sched, stop = small_case
+    # a fixed number of CG iterations: batched and single CG differ in round-off, which at a
+    # tolerance would move the stopping iteration and with it the result by about the tolerance
+    opts = StepOptions(rotations=False, cg_fixed_iterations=60)
+    sets = [pr._replace(pair=pr.pair._replace(log_delta_ref=pr.pair.log_delta_ref + d,
+                                               eta=pr.pair.eta * f)) for d, f in ((0, 1), (0.3, 2), (-0.2, 0.5), (0.1, 4))]
+    batch = simulate_batch([pk] * 4, sets, [sched] * 4, CellControl.free(), stop, opts)
+    for p, rb in zip(sets, batch):
+        rl = simulate(pk, p, sched, CellControl.free(), stop, opts)
+        for name in ("time_s", "relative_density", "strain_zz"):
+            a, b = rl.observables[name], rb.observables[name]
+            assert a.shape == b.shape
+            # measured: 7e-12 relative at most (round-off of vectorised reductions, amplified at
+            # contact formation); the issue asked 1e-12, the sweep issue 1e-10
+            np.testing.assert_allclose(b, a, rtol=3e-11, atol=3e-11 * np.abs(a).max())
