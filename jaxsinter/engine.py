@@ -58,7 +58,8 @@ class RunData(NamedTuple):
 
     radii (N,) m; materials (N,) int; sched_t (K,) s, sched_T (K,) K; t_end s; rho_stop (1);
     free_mask (6,) 1 = stress-controlled component, 0 = prescribed strain rate;
-    sigma_ext (6,) Pa tension positive; strain_rate (6,) 1/s for prescribed components;
+    sigma_ext (6,) Pa tension positive; strain_rate (Ks,6) 1/s for prescribed components at
+    times strain_rate_t (Ks,) s, linear in between and constant beyond;
     H0 (3,3) m initial cell; r_contact, skin (m) neighbour-list cutoff and skin;
     opened_outside: ever-touching pairs that are no longer in the list (host count).
     """
@@ -72,6 +73,7 @@ class RunData(NamedTuple):
     free_mask: jnp.ndarray
     sigma_ext: jnp.ndarray
     strain_rate: jnp.ndarray
+    strain_rate_t: jnp.ndarray
     H0: jnp.ndarray
     r_contact: jnp.ndarray
     skin: jnp.ndarray
@@ -173,7 +175,8 @@ def make_step(displacement, opts: StepOptions):
         ones = jnp.ones(6, dtype)
         b = rp.rhs(c, N, L_ref, volume, data.sigma_ext, data.free_mask, opts.rotations)
         # prescribed strain-rate components, per unit Theta
-        e_fixed = data.strain_rate * (1.0 - data.free_mask) * L_ref / D_ref
+        rate_now = jax.vmap(lambda col: jnp.interp(state.t, data.strain_rate_t, col), in_axes=1)(data.strain_rate)
+        e_fixed = rate_now * (1.0 - data.free_mask) * L_ref / D_ref
         u_fixed = rp.Unknowns(jnp.zeros((3, N), dtype), jnp.zeros((3, N), dtype), e_fixed)
         full = rp.make_matvec(c, N, L_ref, eps, ones, opts.rotations)
         k_fixed = full(u_fixed)
@@ -201,6 +204,9 @@ def make_step(displacement, opts: StepOptions):
         dt_T1 = jnp.where(aslope * dlnD_dT > 0, opts.max_dln_delta / jnp.where(aslope * dlnD_dT > 0, aslope * dlnD_dT, 1.0), jnp.inf)
         dt_T2 = jnp.where(aslope * dln_ratio_dT > 0,
                           opts.max_dln_ratio / jnp.where(aslope * dln_ratio_dT > 0, aslope * dln_ratio_dT, 1.0), jnp.inf)
+        later = data.strain_rate_t > state.t
+        t_next_rate = jnp.min(jnp.where(later, data.strain_rate_t, jnp.inf))
+        t_next = jnp.minimum(t_next, t_next_rate)
         dt_break = t_next - state.t
         dt_stop = data.t_end - state.t
         # Simpson quadrature of Delta_ref over a step of length tau (T linear within it)
@@ -239,7 +245,10 @@ def make_step(displacement, opts: StepOptions):
 
         # observables at the start of the step (state before the update)
         sigma = rp.cell_stress(c, g, volume)
-        dissipation = rp._dot(u, full(u)) * D_ref  # W
+        # u^T K u from the contact velocities already at hand (no extra scatter), in W
+        eps_p, eps_cell = eps
+        dissipation = (jnp.sum(g * rp.apply_damping(g, c)) + jnp.sum(eps_p * (u.w**2 + u.spin**2 * opts.rotations))
+                       + eps_cell * jnp.sum((u.e * data.free_mask) ** 2)) * D_ref
         power = (jnp.sum(-c.f_s * ddelta) + volume * jnp.sum(data.sigma_ext * sym_weights(dtype) * u.e / L_ref)) * D_ref
         lengths = jnp.linalg.norm(state.H, axis=0)
         lengths0 = jnp.linalg.norm(data.H0, axis=0)

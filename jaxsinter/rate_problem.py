@@ -180,11 +180,19 @@ def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations
     nn = c.n[:, None, :] * c.n[None, :, :]  # (3,3,P)
     eye = jnp.eye(3, dtype=c.l.dtype)[:, :, None]
     Cc = jnp.where(c.valid, c.c_n * nn + c.c_t * (eye - nn), 0.0)
-    Bw_inv = _inv3(_pair_blocks(Cc, c, n_particles) + eps * eye)
+
+    def safe_inv(B):
+        # The preconditioner only has to be SPD: lift each block to a condition number <= 1e7
+        # so that the cofactor inverse keeps its sign (a one-contact particle's spin block has
+        # eigenvalues c_t, c_t and eps, up to 1e15 apart).
+        tr = (B[0, 0] + B[1, 1] + B[2, 2]) / 3.0
+        return _inv3(B + jnp.maximum(eps, 1e-7 * tr) * eye)
+
+    Bw_inv = safe_inv(_pair_blocks(Cc, c, n_particles))
     Bs_inv = None
     if rotations:
         Ct = jnp.where(c.valid, c.c_t * (eye - nn), 0.0)
-        Bs_inv = _inv3(_pair_blocks(Ct, c, n_particles) + eps * eye)
+        Bs_inv = safe_inv(_pair_blocks(Ct, c, n_particles))
     # G (3,6,P): d(D l)/de
     cols = []
     for (a, b) in _VOIGT_IJ:

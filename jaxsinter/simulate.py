@@ -60,12 +60,17 @@ class CellControl:
     Attributes:
       stress_controlled: 6 bools; True = the component's stress is prescribed.
       stress_Pa: prescribed stresses (Pa, tension positive) where stress-controlled.
-      strain_rate_per_s: prescribed strain rates (1/s) elsewhere.
+      strain_rate_per_s: constant prescribed strain rates (1/s) elsewhere, or
+      strain_rate_times_s + strain_rate_history_per_s: a piecewise-linear history of the
+        prescribed strain rates: times (K,) in s and rates (K, 6) in 1/s (e.g. the free shrinkage
+        of the layers that constrain a film); constant beyond the last time.
     """
 
     stress_controlled: tuple = (True,) * 6
     stress_Pa: tuple = (0.0,) * 6
     strain_rate_per_s: tuple = (0.0,) * 6
+    strain_rate_times_s: tuple = ()
+    strain_rate_history_per_s: tuple = ()
 
     @staticmethod
     def free() -> "CellControl":
@@ -76,15 +81,27 @@ class CellControl:
     def constrained_layer(normal: str = "z") -> "CellControl":
         """Constrained layer: zero in-plane strain rates (incl. in-plane shear), zero out-of-plane stresses."""
         axis = "xyz".index(normal)
-        ctrl = []
-        for k in VOIGT:
-            ctrl.append("xyz"[axis] in k)
-        return CellControl(tuple(ctrl), (0.0,) * 6, (0.0,) * 6)
+        ctrl = tuple("xyz"[axis] in k for k in VOIGT)
+        return CellControl(ctrl, (0.0,) * 6, (0.0,) * 6)
+
+    def history(self):
+        """(times (K,), rates (K, 6)) of the prescribed strain rates."""
+        if self.strain_rate_times_s:
+            t = np.asarray(self.strain_rate_times_s, float)
+            r = np.asarray(self.strain_rate_history_per_s, float)
+            if r.shape != (t.size, 6):
+                raise InputError("cell.strain_rate_history_per_s", r.shape, f"must be ({t.size}, 6)")
+            if t.size > 1 and (np.diff(t) <= 0).any():
+                raise InputError("cell.strain_rate_times_s", t.tolist(), "times must increase strictly")
+            if not np.isfinite(r).all():
+                raise InputError("cell.strain_rate_history_per_s", r.tolist(), "rates must be finite")
+            return t, r
+        r = np.asarray(self.strain_rate_per_s, float)
+        return np.array([0.0]), r[None, :]
 
     def arrays(self, dtype):
         return (jnp.asarray(np.array(self.stress_controlled, dtype=float), dtype),
-                jnp.asarray(np.array(self.stress_Pa, dtype=float), dtype),
-                jnp.asarray(np.array(self.strain_rate_per_s, dtype=float), dtype))
+                jnp.asarray(np.array(self.stress_Pa, dtype=float), dtype))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -270,16 +287,27 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     ever_keys = [np.asarray(k, np.int64) if k is not None else np.zeros(0, np.int64)
                  for k in (initial_ever_keys or [None] * B)]
 
+    hist = [c.history() for c in cells]
+    Kr = max(h[0].size for h in hist)
+
+    def pad_hist(h):
+        t, r = list(h[0]), list(h[1])
+        while len(t) < Kr:
+            t.append(t[-1] + max(1.0, abs(t[-1])) * 1e-3)
+            r.append(r[-1])
+        return np.array(t), np.array(r)
+
     data_list = []
     for b in range(B):
-        fm, se, sr = cells[b].arrays(dtype)
+        fm, se = cells[b].arrays(dtype)
+        rt, rv = pad_hist(hist[b])
         st_t, st_T = pad_sched(schedules[b])
         data_list.append(RunData(
             radii=jnp.asarray(packings[b].radii_m, dtype), materials=jnp.asarray(packings[b].materials),
             sched_t=jnp.asarray(st_t, dtype), sched_T=jnp.asarray(st_T, dtype),
             t_end=jnp.asarray(stops[b].t_end(schedules[b]), dtype),
             rho_stop=jnp.asarray(stops[b].density if stops[b].density is not None else 2.0, dtype),
-            free_mask=fm, sigma_ext=se, strain_rate=sr, H0=jnp.asarray(packings[b].cell_m, dtype),
+            free_mask=fm, sigma_ext=se, strain_rate=jnp.asarray(rv, dtype), strain_rate_t=jnp.asarray(rt, dtype), H0=jnp.asarray(packings[b].cell_m, dtype),
             r_contact=jnp.asarray(r_contact, dtype), skin=jnp.asarray(skin, dtype),
             opened_outside=jnp.asarray(0, jnp.int32)))
 

@@ -93,7 +93,7 @@ def test_tangential_force_from_imposed_sliding():
     u_slide = np.array([0.0, 3e-9, -2e-9])  # perpendicular to the pair axis (x)
     w = jnp.zeros((3, 2)).at[:, 1].set(u_slide)
     u = rp.Unknowns(w, jnp.zeros((3, 2)), jnp.zeros(6))
-    K = rp.make_matvec(c, 2, 1.0, 0.0, jnp.ones(6), False)
+    K = rp.make_matvec(c, 2, 1.0, (jnp.zeros(2), 0.0), jnp.ones(6), False)
     f_on_j = -np.asarray(K(u).w[:, 1])  # generalised force K u is minus the contact force
     R_star = R1 * R2 / (R1 + R2)
     d = float(np.linalg.norm(pk.positions_m[1] - pk.positions_m[0]))
