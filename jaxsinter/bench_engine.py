@@ -74,7 +74,7 @@ def kernel_ratios(pk: Packing, dtype=jnp.float32) -> dict:
     c = rp.build_contacts(s, H, R, idx, mats, coeff)
     eps = rp.regularisation(c, N, 1e-9)
     mv = rp.make_matvec(c, N, jnp.asarray(1.0, dtype), eps, jnp.ones(6, dtype), False)
-    u = rp.Unknowns(jnp.ones((3, N), dtype), jnp.zeros((3, N), dtype), jnp.zeros(6, dtype))
+    u = rp.Unknowns(jnp.ones((3, N), dtype), jnp.zeros((3, 0), dtype), jnp.zeros(6, dtype))
     disp, _ = space.periodic_general(H, fractional_coordinates=True)
     fns = partition.neighbor_list(disp, H, rc, jnp.asarray(0.3 * float(pk.radii_m.mean()), dtype),
                                   fractional_coordinates=True, format=partition.OrderedSparse,

@@ -177,7 +177,7 @@ def make_step(displacement, opts: StepOptions):
         # prescribed strain-rate components, per unit Theta
         rate_now = jax.vmap(lambda col: jnp.interp(state.t, data.strain_rate_t, col), in_axes=1)(data.strain_rate)
         e_fixed = rate_now * (1.0 - data.free_mask) * L_ref / D_ref
-        u_fixed = rp.Unknowns(jnp.zeros((3, N), dtype), jnp.zeros((3, N), dtype), e_fixed)
+        u_fixed = rp.Unknowns(jnp.zeros((3, N), dtype), jnp.zeros((3, N if opts.rotations else 0), dtype), e_fixed)
         full = rp.make_matvec(c, N, L_ref, eps, ones, opts.rotations)
         k_fixed = full(u_fixed)
         b = rp.Unknowns(b.w - k_fixed.w, b.spin - k_fixed.spin, (b.e - k_fixed.e) * data.free_mask)
@@ -247,7 +247,8 @@ def make_step(displacement, opts: StepOptions):
         sigma = rp.cell_stress(c, g, volume)
         # u^T K u from the contact velocities already at hand (no extra scatter), in W
         eps_p, eps_cell = eps
-        dissipation = (jnp.sum(g * rp.apply_damping(g, c)) + jnp.sum(eps_p * (u.w**2 + u.spin**2 * opts.rotations))
+        spin_sq = jnp.sum(eps_p * u.spin**2) if opts.rotations else 0.0
+        dissipation = (jnp.sum(g * rp.apply_damping(g, c)) + jnp.sum(eps_p * u.w**2) + spin_sq
                        + eps_cell * jnp.sum((u.e * data.free_mask) ** 2)) * D_ref
         power = (jnp.sum(-c.f_s * ddelta) + volume * jnp.sum(data.sigma_ext * sym_weights(dtype) * u.e / L_ref)) * D_ref
         lengths = jnp.linalg.norm(state.H, axis=0)
@@ -299,8 +300,8 @@ def make_chunk(displacement, opts: StepOptions):
     return chunk
 
 
-def initial_aux(state: State, n_pairs: int, dtype) -> Aux:
+def initial_aux(state: State, n_pairs: int, dtype, rotations: bool = True) -> Aux:
     N = state.s.shape[0]
     z = jnp.zeros((3, N), dtype)
-    return Aux(rp.Unknowns(z, z, jnp.zeros(6, dtype)), jnp.zeros(n_pairs, bool), state.s, state.H,
+    return Aux(rp.Unknowns(z, jnp.zeros((3, N if rotations else 0), dtype), jnp.zeros(6, dtype)), jnp.zeros(n_pairs, bool), state.s, state.H,
                jnp.array(False), jnp.array(False), jnp.array(0))

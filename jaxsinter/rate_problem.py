@@ -39,7 +39,8 @@ _VOIGT_IJ = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
 
 
 class Unknowns(NamedTuple):
-    """Unknown rates, structure-of-arrays: w (3,N) fluctuation velocities, spin (3,N) = R_i omega_i,
+    """Unknown rates, structure-of-arrays: w (3,N) fluctuation velocities, spin (3,N) = R_i omega_i
+    (shape (3,0) when rotations are off, so that the solver carries no dead unknowns),
     e (6,) = D L_ref in Voigt order."""
 
     w: jnp.ndarray
@@ -113,7 +114,7 @@ def contact_velocity_transpose(f, c: Contacts, n_particles: int, L_ref, rotation
         t = -jnp.cross(c.n, f, axis=0)  # d(f . (n x W))/dW = f x n = -(n x f)
         spin = _scatter_pairs(t, c, n_particles, 1.0)
     else:
-        spin = jnp.zeros((3, n_particles), f.dtype)
+        spin = jnp.zeros((3, 0), f.dtype)
     e = voigt_from_matrix_sum(f @ c.l.T) / L_ref
     return Unknowns(w, spin, e)
 

@@ -335,7 +335,7 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     idx_b = jnp.asarray(np.stack(idx_list))
     if shard:
         idx_b = _batch_sharder(B)(idx_b)
-    aux_b = stack([engine.initial_aux(states[b], capacity, dtype) for b in range(B)])
+    aux_b = stack([engine.initial_aux(states[b], capacity, dtype, options.rotations) for b in range(B)])
     aux_b = aux_b._replace(ever=jnp.asarray(np.stack(ever_list)))
     data_b = stack(data_list)._replace(opened_outside=jnp.asarray(outside, jnp.int32))
 

@@ -115,6 +115,7 @@ def test_vmap_over_parameter_sets_equals_loop(small_case):
     opts = StepOptions(rotations=False, cg_fixed_iterations=60)
     sets = [pr._replace(pair=pr.pair._replace(log_delta_ref=pr.pair.log_delta_ref + d,
                                                eta=pr.pair.eta * f)) for d, f in ((0, 1), (0.3, 2), (-0.2, 0.5), (0.1, 4))]
+    stop = StopCondition(time_s=15.0)
     batch = simulate_batch([pk] * 4, sets, [sched] * 4, CellControl.free(), stop, opts)
     for p, rb in zip(sets, batch):
         rl = simulate(pk, p, sched, CellControl.free(), stop, opts)
