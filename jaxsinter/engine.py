@@ -113,7 +113,7 @@ def schedule_segment(t, sched_t, sched_T):
     k = jnp.clip(jnp.searchsorted(sched_t, t, side="right") - 1, 0, K - 2)
     t0, t1 = sched_t[k], sched_t[k + 1]
     T0, T1 = sched_T[k], sched_T[k + 1]
-    slope = (T1 - T0) / (t1 - t0)
+    slope = jnp.where(t1 > t0, (T1 - T0) / jnp.where(t1 > t0, t1 - t0, 1.0), 0.0)  # padded copies: 0
     beyond = t >= sched_t[-1]
     slope = jnp.where(beyond, 0.0, slope)
     T = jnp.where(beyond, sched_T[-1], T0 + slope * (t - t0))

@@ -52,6 +52,8 @@ def run_to_file(cfg: RunConfig, out_path, *, resume: bool = False, overwrite: bo
         res = simulate(cfg.packing, cfg.params, cfg.schedule, cfg.cell, cfg.stop, cfg.options,
                        progress=progress, on_chunk=on_chunk, initial_state=initial_state,
                        initial_ever_keys=ever)
+        # the state after the last step (simulate appends it as the last row of its observables)
+        writer.append_observables({k: np.asarray(res.observables[k][-1:]) for k in OBSERVABLE_UNITS})
         _frame(writer, res.final_state, res.ever_contact_keys)
     return res
 

@@ -263,9 +263,11 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     K = max(len(s.times_s) for s in schedules)
 
     def pad_sched(s: Schedule):
+        # pad with copies of the last breakpoint: no new breakpoint, so a padded variant takes
+        # exactly the steps it takes alone (T stays at its last value beyond the schedule)
         t, T = list(s.times_s), list(s.temperatures_K)
         while len(t) < K:
-            t.append(t[-1] + max(1.0, abs(t[-1])) * 1e-3)
+            t.append(t[-1])
             T.append(T[-1])
         return np.array(t), np.array(T)
 
@@ -293,7 +295,7 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     def pad_hist(h):
         t, r = list(h[0]), list(h[1])
         while len(t) < Kr:
-            t.append(t[-1] + max(1.0, abs(t[-1])) * 1e-3)
+            t.append(t[-1])
             r.append(r[-1])
         return np.array(t), np.array(r)
 

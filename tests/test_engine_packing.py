@@ -115,10 +115,12 @@ def test_vmap_over_parameter_sets_equals_loop(small_case):
     opts = StepOptions(rotations=False, cg_fixed_iterations=60)
     sets = [pr._replace(pair=pr.pair._replace(log_delta_ref=pr.pair.log_delta_ref + d,
                                                eta=pr.pair.eta * f)) for d, f in ((0, 1), (0.3, 2), (-0.2, 0.5), (0.1, 4))]
+    # schedules of different lengths in one batch (padded by simulate_batch without new breakpoints)
     stop = StopCondition(time_s=15.0)
-    batch = simulate_batch([pk] * 4, sets, [sched] * 4, CellControl.free(), stop, opts)
-    for p, rb in zip(sets, batch):
-        rl = simulate(pk, p, sched, CellControl.free(), stop, opts)
+    scheds = [sched, isothermal(T_1100C, 100.0)] * 2
+    batch = simulate_batch([pk] * 4, sets, scheds, CellControl.free(), stop, opts)
+    for p, sc, rb in zip(sets, scheds, batch):
+        rl = simulate(pk, p, sc, CellControl.free(), stop, opts)
         for name in ("time_s", "relative_density", "strain_zz"):
             a, b = rl.observables[name], rb.observables[name]
             assert a.shape == b.shape
