@@ -5,12 +5,15 @@
    is milliseconds per Jacobian. The engine run is measured here at small N (CPU budget) and
    extrapolated to N = 2000 assuming cost/step ~ N (contacts ~ N, CG iterations ~ constant) and
    a step count independent of N (geometric step control).
-2. Forward- vs reverse-mode gradient through the engine: a pure-JAX fixed-step loop
-   (``engine.make_chunk`` on a fixed neighbour list, tiny N, a few hundred steps), gradient of the
-   final density w.r.t. (ln Delta_ref, Q_b, eta, gamma_s): forward = ``jax.jvp`` per direction
-   (vmapped), reverse = ``jax.grad`` with ``jax.checkpoint`` around each chunk, and reverse without
-   checkpointing. Each mode runs in its own subprocess; peak memory = VmHWM of /proc/self/status
-   (resident high-water mark, includes XLA's buffers) minus the value after setup.
+2. Forward- vs reverse-mode derivative through the engine: a pure-JAX loop of chunks
+   (``engine.make_chunk`` on a fixed neighbour list, tiny N, a few hundred steps), derivative of
+   the final density w.r.t. ln Delta_ref (well-posed: geometric steps advance Theta exactly; the
+   derivatives w.r.t. path-changing parameters such as eta can blow up at contact formation and
+   are not benchmarked): forward = ``jax.jvp``, reverse = ``jax.grad`` with ``jax.checkpoint``
+   around each chunk, and reverse without checkpointing (memory comparison), all checked against
+   central differences of the same loop (``value`` mode at ln Delta_ref +- h). Each mode runs in
+   its own subprocess; peak memory = VmHWM of /proc/self/status (resident high-water mark,
+   includes XLA's buffers) minus the value after setup.
 """
 from __future__ import annotations
 
@@ -31,12 +34,15 @@ def _vmhwm_mb() -> float:
     return float("nan")
 
 
-def _setup(n: int, seed: int = 3, chunk_steps: int = 50):
+def _setup(n: int, seed: int = 3, chunk_steps: int = 50, t_end_s: float = 3.0):
+    # density at a FIXED time (t_end): after a fixed number of geometric steps the configuration
+    # does not depend on Delta_ref at all (only the time does), so its derivative would be 0
     import jax
     import jax.numpy as jnp
     from jax_md import partition, space
 
     from jaxsinter import engine
+    from jaxsinter.simulate import _DISPLACEMENT
     from jaxsinter.packing import generate_packing
     from jaxsinter.params import COPPER, make_params
     from jaxsinter.size_distribution import SizeDistribution
@@ -54,16 +60,16 @@ def _setup(n: int, seed: int = 3, chunk_steps: int = 50):
     nb = nf.allocate(s0, box=H0)
     idx = nb.idx
     state = engine.State(s0, H0, jnp.asarray(0.0, dt), jnp.asarray(0.0, dt))
-    aux = engine.initial_aux(state, idx.shape[1], dt)
+    aux = engine.initial_aux(state, idx.shape[1], dt, False)
     T = 1323.0
     data = engine.RunData(radii=jnp.asarray(pk.radii_m), materials=jnp.asarray(pk.materials),
-                          sched_t=jnp.asarray([0.0, 1e9]), sched_T=jnp.asarray([T, T]), t_end=jnp.asarray(1e9),
+                          sched_t=jnp.asarray([0.0, 1e9]), sched_T=jnp.asarray([T, T]), t_end=jnp.asarray(t_end_s),
                           rho_stop=jnp.asarray(2.0), free_mask=jnp.ones(6), sigma_ext=jnp.zeros(6),
-                          strain_rate=jnp.zeros(6), H0=H0, r_contact=jnp.asarray(r_c), skin=jnp.asarray(skin),
+                          strain_rate=jnp.zeros((2, 6)), strain_rate_t=jnp.asarray([0.0, 1e9]), H0=H0, r_contact=jnp.asarray(r_c), skin=jnp.asarray(skin),
                           opened_outside=jnp.asarray(0, jnp.int32))
     params = make_params(gamma_s=COPPER.gamma_s, log_delta_ref=np.log(6e-27), Q_b=COPPER.Q_b,
                          psi_rad=np.deg2rad(COPPER.psi_deg), eta=0.01, T_ref_K=T)
-    chunk = engine.make_chunk(disp, engine.StepOptions(chunk_steps=chunk_steps))
+    chunk = engine.make_chunk(_DISPLACEMENT, engine.StepOptions(chunk_steps=chunk_steps, rotations=False, cg_tol=1e-11))
     return jax, jnp, engine, pk, state, aux, data, idx, params, chunk
 
 
@@ -73,19 +79,16 @@ def _gradient_worker(mode: str, n: int, n_chunks: int, chunk_steps: int) -> dict
 
     jax.config.update("jax_enable_x64", True)
     jax_, jnp, engine, pk, state, aux, data, idx, params, chunk = _setup(n, chunk_steps=chunk_steps)
-    names = ("log_delta_ref", "Q_b", "eta", "gamma_s")
+    def set_logd(v):
+        return params._replace(pair=params.pair._replace(log_delta_ref=jnp.full_like(params.pair.log_delta_ref, v)))
 
-    def set_vec(v):
-        pair = params.pair._replace(**{k: jnp.full_like(getattr(params.pair, k), v[i]) for i, k in enumerate(names)})
-        return params._replace(pair=pair)
-
-    v0 = jnp.array([float(getattr(params.pair, k)[0, 0]) for k in names])
+    v0 = float(params.pair.log_delta_ref[0, 0])
 
     def make_loss(ckpt: bool):
         ch = jax.checkpoint(chunk) if ckpt else chunk
 
         def loss(v):
-            p = set_vec(v)
+            p = set_logd(v)
 
             def body(carry, _):
                 st, ax = carry
@@ -98,29 +101,31 @@ def _gradient_worker(mode: str, n: int, n_chunks: int, chunk_steps: int) -> dict
         return loss
 
     base = _vmhwm_mb()
+    h = 1e-3
     if mode == "forward":
         loss = make_loss(False)
-        f = jax.jit(lambda v: jax.vmap(lambda d: jax.jvp(lambda x: loss(x)[0], (v,), (d,))[1])(jnp.eye(v.size)))
-        aux_f = jax.jit(lambda v: loss(v)[1])
+        f = jax.jit(lambda v: jax.jvp(lambda x: loss(x)[0], (v,), (jnp.ones_like(v),))[1])
     elif mode in ("reverse_checkpoint", "reverse"):
         loss = make_loss(mode == "reverse_checkpoint")
         f = jax.jit(jax.grad(lambda v: loss(v)[0]))
-        aux_f = jax.jit(lambda v: loss(v)[1])
-    elif mode == "value":
+    elif mode == "value":  # central difference (two primal runs)
         loss = make_loss(False)
-        f = jax.jit(lambda v: loss(v)[0])
-        aux_f = jax.jit(lambda v: loss(v)[1])
+        lv = jax.jit(lambda v: loss(v)[0])
+        f = lambda v: (lv(v + h) - lv(v - h)) / (2 * h)
     else:
         raise ValueError(mode)
+    aux_f = jax.jit(lambda v: make_loss(False)(v)[1])
+    x0 = jnp.asarray(v0)
     t0 = time.perf_counter()
-    g = np.asarray(f(v0))
+    g = float(f(x0))
     t1 = time.perf_counter()
-    g = np.asarray(f(v0 * (1 + 1e-9)))
+    g2 = float(f(x0 + 1e-12))
     t2 = time.perf_counter()
-    nvalid, frozen = aux_f(v0)
+    peak = _vmhwm_mb()
+    nvalid, frozen = aux_f(x0)
     out = dict(mode=mode, n=int(pk.n), steps=int(nvalid), frozen=bool(frozen), first_call_s=t1 - t0,
-               second_call_s=t2 - t1, peak_rss_mb=_vmhwm_mb(), rss_after_setup_mb=base,
-               peak_increase_mb=_vmhwm_mb() - base, result=np.atleast_1d(g).tolist())
+               second_call_s=t2 - t1, peak_rss_mb=peak, rss_after_setup_mb=base,
+               peak_increase_mb=peak - base, result=g, result_repeat=g2)
     print("BENCH_JSON " + json.dumps(out), flush=True)
     return out
 
@@ -135,10 +140,14 @@ def gradient_modes(n: int = 40, n_chunks: int = 6, chunk_steps: int = 50, timeou
         p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout_s)
         line = [ln for ln in p.stdout.splitlines() if ln.startswith("BENCH_JSON ")]
         out[mode] = json.loads(line[-1][11:]) if line else dict(error=p.stderr[-2000:])
+    fd = out.get("value", {}).get("result")
+    for m in ("forward", "reverse_checkpoint", "reverse"):
+        if fd is not None and "result" in out.get(m, {}):
+            out[m]["rel_diff_vs_central_difference"] = abs(out[m]["result"] / fd - 1) if fd else float("nan")
     f, r = out.get("forward", {}), out.get("reverse_checkpoint", {})
     if "result" in f and "result" in r:
-        out["forward_vs_reverse_max_rel_diff"] = float(np.max(np.abs(np.array(f["result"]) - np.array(r["result"]))
-                                                              / np.maximum(np.abs(np.array(r["result"])), 1e-300)))
+        out["forward_vs_reverse_rel_diff"] = abs(f["result"] / r["result"] - 1) if r["result"] else float("nan")
+    out["derivative"] = "d(final relative density)/d(ln Delta_ref); value = central difference, h = 1e-3"
     return out
 
 
@@ -220,7 +229,7 @@ def run(quick: bool = False) -> dict:
     out = dict(surrogate_fit=surrogate_fit_cost())
     out["calibration_engine_cost"] = calibration_cost((60, 120) if quick else (100, 200),
                                                       0.72 if quick else 0.80)
-    out["gradient_modes"] = gradient_modes(n=30 if quick else 40, n_chunks=2 if quick else 5,
+    out["gradient_modes"] = gradient_modes(n=30 if quick else 40, n_chunks=4 if quick else 6,
                                            chunk_steps=25 if quick else 50)
     out["wall_s"] = time.time() - t0
     return out

@@ -26,7 +26,13 @@ Uncertainty:
 General path for parameters that break the Theta collapse (gamma_s with several materials,
 eta, psi, extra physics in the engine): :func:`engine_residuals_and_jacobian` runs the engine with
 forward-mode tangents (``simulate(..., tangents=...)``) and :func:`engine_gauss_newton` takes
-Levenberg-Marquardt steps with that Jacobian.
+Levenberg-Marquardt steps with that Jacobian. Limitation: the tangents w.r.t. ln Delta_ref and
+Q_b are exact (and equal the Theta-surrogate's; for one material so are those w.r.t. gamma_s,
+which only rescales Theta), but tangents w.r.t. parameters that change the configuration path
+(eta, gamma_s ratios of several materials) can grow without bound where new contacts form
+(explicit Euler's linearisation is unstable as a new neck starts at a -> 0). Use the engine path
+for those only on windows without contact formation, or fit them by finite differences /
+derivative-free search over a few engine runs (tests/test_fitting_engine_jacobian.py).
 """
 from __future__ import annotations
 
@@ -421,13 +427,8 @@ def engine_residuals_and_jacobian(packing, runs, params, names, options=None):
     names = tuple(names)
     tan = engine_tangents(params, names)
     scheds = [Schedule(r.time_s - r.time_s[0], r.temperature_K) for r in runs]
-    try:
-        res = simulate_batch([packing] * len(runs), [params] * len(runs), scheds, tangents=[tan] * len(runs),
-                             options=options or StepOptions())
-    except ValueError as e:  # jaxsinter.simulate's tangent path failing to vmap its records
-        if "out_axes" not in str(e):
-            raise
-        res = [simulate_with_tangents(packing, params, s, tan, options) for s in scheds]
+    res = simulate_batch([packing] * len(runs), [params] * len(runs), scheds, tangents=[tan] * len(runs),
+                         options=options or StepOptions())
     rs, Js = [], []
     for run, out in zip(runs, res):
         o, tg = out.observables, out.tangents
@@ -578,108 +579,3 @@ def result_json(res: CalibrationResult) -> dict:
                engine=dataclasses.asdict(getattr(res, "settings", mdl.EngineSettings())),
                sample=getattr(getattr(res, "sample", None), "path", ""))
     return out
-
-
-class _TangentRun:
-    """Minimal stand-in for RunResult (observables + tangents) from :func:`simulate_with_tangents`."""
-
-    def __init__(self, observables, tangents, n_steps, path):
-        self.observables, self.tangents, self.n_steps, self.path = observables, tangents, n_steps, path
-
-
-def simulate_with_tangents(packing, params, schedule, tangents, options=None, skin_fraction: float = 0.3):
-    """Forward-mode run of one packing: observables and their tangents (k directions).
-
-    Fallback for ``jaxsinter.simulate.simulate(..., tangents=...)`` (used by
-    :func:`engine_residuals_and_jacobian` when that raises): a host loop over ``engine.make_chunk``
-    pushed forward with ``jax.jvp`` (vmapped over directions, tangent state carried across chunks),
-    the neighbour list rebuilt when the engine freezes on an exhausted skin. Contact memory
-    (``ever``, only used for the ``n_opened`` count) is not carried across rebuilds.
-    """
-    import dataclasses as dc
-
-    from jax_md import partition, space
-
-    from jaxsinter import engine
-    from jaxsinter.engine import StepOptions
-
-    opts = options or StepOptions()
-    dt = jnp.float64
-    pk = packing.validate()
-    H0 = jnp.asarray(pk.cell_m, dt)
-    disp, _ = space.periodic_general(H0, fractional_coordinates=True)
-    r_c = 2.0 * float(pk.radii_m.max()) * (1 + 1e-6)
-    skin = skin_fraction * float(pk.radii_m.mean())
-    fns = partition.neighbor_list(disp, H0, r_cutoff=jnp.asarray(r_c, dt), dr_threshold=jnp.asarray(skin, dt),
-                                  fractional_coordinates=True, format=partition.OrderedSparse, capacity_multiplier=1.5)
-    state = engine.State(jnp.asarray(pk.fractional_positions(), dt), H0, jnp.asarray(0.0, dt), jnp.asarray(0.0, dt))
-    nb = fns.allocate(state.s, box=state.H)
-    aux = engine.initial_aux(state, nb.idx.shape[1], dt)
-    data = engine.RunData(radii=jnp.asarray(pk.radii_m, dt), materials=jnp.asarray(pk.materials),
-                          sched_t=jnp.asarray(schedule.times_s, dt), sched_T=jnp.asarray(schedule.temperatures_K, dt),
-                          t_end=jnp.asarray(schedule.duration_s, dt), rho_stop=jnp.asarray(2.0, dt),
-                          free_mask=jnp.ones(6, dt), sigma_ext=jnp.zeros(6, dt), strain_rate=jnp.zeros(6, dt),
-                          H0=H0, r_contact=jnp.asarray(r_c, dt), skin=jnp.asarray(skin, dt),
-                          opened_outside=jnp.asarray(0, jnp.int32))
-    chunk = engine.make_chunk(disp, opts)
-    k = jax.tree_util.tree_leaves(tangents)[0].shape[0]
-
-    @jax.jit
-    def chunk_jvp(st, ax, pr, ix, st_t, pr_t):
-        def f(s, p):
-            s2, a2, rec = chunk(s, ax, p, data, ix)
-            rec = {n: v for n, v in rec.items() if jnp.issubdtype(v.dtype, jnp.floating)}
-            return (s2, rec), a2
-
-        prim, tan, a2 = jax.vmap(lambda s_t, p_t: jax.jvp(f, (st, pr), (s_t, p_t), has_aux=True))(st_t, pr_t)
-        first = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
-        return first(prim), tan, first(a2)
-
-    upd = jax.jit(lambda s, nbr, H: nbr.update(s, box=H))
-    st_t = jax.tree_util.tree_map(lambda x: jnp.zeros((k,) + x.shape, dt), state)
-    pr_t = jax.tree_util.tree_map(lambda x: jnp.asarray(x, dt), tangents)
-    keep = ("time_s", "temperature_K", "theta", "relative_density", "strain")
-    rows = {n: [] for n in keep}
-    trows = {n: [] for n in keep}
-    steps = 0
-    for _ in range(100000):
-        (state, rec), (st_t, rec_t), aux = chunk_jvp(state, aux, params, nb.idx, st_t, pr_t)
-        # records of idle steps are repeats; keep only steps that advanced time or theta
-        tt = np.asarray(rec["time_s"])
-        adv = np.concatenate([[True], np.diff(tt) > 0]) if not rows["time_s"] else \
-            np.concatenate([[tt[0] > rows["time_s"][-1][-1]], np.diff(tt) > 0])
-        for n in keep:
-            rows[n].append(np.asarray(rec[n])[adv])
-            trows[n].append(np.asarray(rec_t[n])[:, adv])
-        steps += int(adv.sum())
-        if bool(aux.done):
-            break
-        if bool(aux.frozen):
-            forced = dc.replace(nb, reference_position=jnp.mod(state.s + 0.5, 1.0))
-            new = upd(state.s, forced, state.H)
-            if bool(new.did_buffer_overflow) or bool(new.cell_size_too_small):
-                new = fns.allocate(state.s, box=state.H)
-            if new.idx.shape[1] != nb.idx.shape[1]:
-                aux = aux._replace(ever=jnp.zeros(new.idx.shape[1], bool))
-            nb = new
-            aux = aux._replace(s_ref=state.s, H_ref=state.H, frozen=jnp.array(False))
-    obs = {n: np.concatenate(v) for n, v in rows.items()}
-    tan = {n: np.concatenate(v, axis=1) for n, v in trows.items()}
-
-    def final(s):
-        return dict(time_s=s.t, theta=s.theta, relative_density=engine.relative_density(s.H, data.radii),
-                    temperature_K=jnp.interp(s.t, data.sched_t, data.sched_T),
-                    strain=jnp.log(jnp.linalg.norm(s.H, axis=0) / jnp.linalg.norm(H0, axis=0)))
-
-    fv, ft = jax.vmap(lambda t: jax.jvp(final, (state,), (t,)), out_axes=(None, 0))(st_t)
-    for n in keep:
-        obs[n] = np.concatenate([obs[n], np.asarray(fv[n])[None]])
-        tan[n] = np.concatenate([tan[n], np.asarray(ft[n])[:, None]], axis=1)
-    for store in (obs,):
-        s = store.pop("strain")
-        for a, ax_ in enumerate("xyz"):
-            store[f"strain_{ax_}{ax_}"] = s[..., a]
-    s = tan.pop("strain")
-    for a, ax_ in enumerate("xyz"):
-        tan[f"strain_{ax_}{ax_}"] = s[..., a]
-    return _TangentRun(obs, tan, steps, "fitting.calibrate.simulate_with_tangents")

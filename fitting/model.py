@@ -259,6 +259,7 @@ class EngineSettings:
     def key(self, meta: dict, seed: int) -> str:
         d = dataclasses.asdict(self)
         d.pop("cache_dir")
+        d["n_particles"] = int(self.n_particles or meta["n_particles"])  # None and the sample's N agree
         f = meta.get("formers") or None
         d["meta"] = dict(size_distribution=meta.get("size_distribution"),
                          n=int(self.n_particles or meta["n_particles"]),
@@ -267,7 +268,24 @@ class EngineSettings:
                                                          volume_fraction=round(float(f["volume_fraction"]), 6),
                                                          green=round(float(f["green_density_with_formers"]), 6)))
         d["seed"] = int(seed)
+        d["engine_sources"] = engine_source_hash()
         return hashlib.sha256(json.dumps(d, sort_keys=True).encode()).hexdigest()[:20]
+
+
+ENGINE_SOURCES = ("engine", "rate_problem", "contact", "simulate", "packing", "size_distribution", "params")
+
+
+def engine_source_hash() -> str:
+    """sha256 of the engine's source files (jaxsinter/{engine,rate_problem,...}.py), part of
+    every cache key so that an engine change never serves a stale master curve."""
+    import jaxsinter
+
+    root = pathlib.Path(list(jaxsinter.__path__)[0]).resolve()
+    h = hashlib.sha256()
+    for name in ENGINE_SOURCES:
+        f = root / f"{name}.py"
+        h.update(name.encode() + b"\0" + (f.read_bytes() if f.is_file() else b"<missing>") + b"\0")
+    return h.hexdigest()[:16]
 
 
 def default_cache_dir() -> str:

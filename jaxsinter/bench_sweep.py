@@ -31,8 +31,8 @@ def _vmhwm_mib() -> float:
 
 
 def _lateral_for(n_particles: int) -> float:
-    # the default MLCC layer (mlcc.make_layer) holds ~261 particles at 3.6 µm lateral size
-    return 3.6 * (max(n_particles, 200) / 261.0) ** 0.5
+    # the default MLCC film (mlcc.make_film, 3 Ni diameters) holds ~230 particles at 5 µm lateral size
+    return 5.0 * (max(n_particles, 150) / 230.0) ** 0.5
 
 
 def _one(mode: str, B: int, n_particles: int, steps: int) -> dict:
@@ -45,26 +45,27 @@ def _one(mode: str, B: int, n_particles: int, steps: int) -> dict:
     from .engine import StepOptions
     from .simulate import StopCondition, simulate_batch
 
-    p, _ = mlcc.make_layer(seed=0, lateral_size_um=_lateral_for(n_particles))
-    pr = mlcc.mlcc_params(bt_ratio_at_1150C=0.3)
-    rates = np.linspace(20.0, 50.0, B)
-    scheds = [mlcc.mlcc_schedule(r, 1150.0, 1100.0) for r in rates]
-    opts = StepOptions(chunk_steps=steps)
+    p = mlcc.make_film(seed=0, lateral_size_um=_lateral_for(n_particles))
+    pr = mlcc.mlcc_params()
+    rates = np.linspace(5.0, 50.0, B)
+    scheds = [mlcc.mlcc_schedule(r, 1150.0, 1000.0) for r in rates]
+    # a fixed number of CG iterations: batched and sequential runs do exactly the same work
+    opts = StepOptions(chunk_steps=steps, cg_fixed_iterations=60)
     stop = StopCondition(max_steps=steps)
-    cell = mlcc.mlcc_cell(True)
+    cells = [mlcc.film_cell("bt", s) for s in scheds]
 
     def batched():
-        return simulate_batch([p] * B, [pr] * B, scheds, cell, stop, opts)
+        return simulate_batch([p] * B, [pr] * B, scheds, cells, stop, opts)
 
     def sequential():
-        return [simulate_batch([p], [pr], [s], cell, stop, opts)[0] for s in scheds]
+        return [simulate_batch([p], [pr], [s], c, stop, opts)[0] for s, c in zip(scheds, cells)]
 
     fn = batched if mode == "batched" else sequential
     # warm-up (compilation): one variant of the same batch shape
     if mode == "batched":
-        simulate_batch([p] * B, [pr] * B, scheds, cell, StopCondition(max_steps=steps), opts)
+        simulate_batch([p] * B, [pr] * B, scheds, cells, StopCondition(max_steps=steps), opts)
     else:
-        simulate_batch([p], [pr], [scheds[0]], cell, StopCondition(max_steps=steps), opts)
+        simulate_batch([p], [pr], [scheds[0]], cells[0], StopCondition(max_steps=steps), opts)
     t0 = time.perf_counter()
     res = fn()
     wall = time.perf_counter() - t0
@@ -73,11 +74,10 @@ def _one(mode: str, B: int, n_particles: int, steps: int) -> dict:
                 vmhwm_mib=_vmhwm_mib())
 
 
-def run(batch_sizes=(8, 32), n_particles: int = 260, steps: int = 10, timeout_s: float = 3000.0) -> dict:
+def run(batch_sizes=(8, 32), n_particles: int = 230, steps: int = 10, timeout_s: float = 3000.0) -> dict:
     """Throughput and peak memory of batched vs sequential runs (each mode in a subprocess).
 
-    n_particles ~2000 is not feasible on 2 CPU cores with the current conjugate-gradient cost
-    (~100 iterations per step on the layered packing); the default is the CI layer (~260).
+    The default is the CI film (~230 particles, 60 CG iterations per step, 10 steps).
     """
     out = {"n_particles_requested": n_particles, "steps_per_variant": steps, "results": {}}
     for B in batch_sizes:
@@ -102,7 +102,7 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m jaxsinter.bench sweep")
     ap.add_argument("--batch-sizes", default="8,32")
-    ap.add_argument("--n-particles", type=int, default=260)
+    ap.add_argument("--n-particles", type=int, default=230)
     ap.add_argument("--steps", type=int, default=10)
     a = ap.parse_args(argv)
     res = run(tuple(int(x) for x in a.batch_sizes.split(",")), a.n_particles, a.steps)

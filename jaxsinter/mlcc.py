@@ -1,63 +1,59 @@
-"""The two-material MLCC model: a Ni electrode between BaTiO3 half-layers (PHYSICS.md sections 2, 3, 6).
+"""The MLCC electrode model: a free-standing Ni film whose in-plane strain follows the BaTiO3 shrinkage.
 
-Materials (index 0 = "Ni", 1 = "BaTiO3", the order of :func:`jaxsinter.packing.generate_mlcc_layer`).
-Every contact follows Parhami-McMeeking with the pair's own Arrhenius law
-Delta_b = Omega delta_b D_0b exp(-Q_b / R_g T) / (k_B T).
+Design (PHYSICS.md sections 2, 3, 6; the issue allows "the in-plane cell strain follows a
+prescribed BT shrinkage; the out-of-plane direction is stress-free"):
 
-Ni (pair 0-0, the engine's reference mechanism)
-  gamma_s = 2.0 J/m^2, Omega = 1.09e-29 m^3, Q_b = 115 kJ/mol, psi = 146 deg:
-  PHYSICS.md section 1 (handbook values, "unverified" there; psi taken equal to Cu's).
-  delta_b D_0b: the handbook value is 3.5e-15 m^3/s. With it a pair of 0.28 µm Ni spheres
-  reaches a/R = 0.3 at about 285 degC and a/R = 0.5 at about 360 degC on a 5 K/min ramp
-  (R^4 scaling of the Parhami-McMeeking kinetics, PHYSICS.md section 5), so the whole
-  layer would be sintered far beyond the model's range of validity (no equilibrium-neck
-  stop in the engine) long before 1150 degC. Real sub-micron Ni electrode pastes start
-  shrinking around 400-600 degC and finish around 900-1100 degC (oxide skins, organic
-  residues and surface diffusion, none of which is in this model). We therefore keep
-  Q_b and gamma_s but use an *effective* prefactor ``NI_DELTA_D0B_EFFECTIVE`` (see its
-  value below; a documented model choice, ~1e-5 of the handbook value) so that Ni
-  densifies between ~600 and 1150 degC on the 5-50 K/min ramps of the seed.
+Geometry (:func:`make_film`)
+  The Ni electrode (Ni particles plus the optional BaTiO3 nanoparticle additive) is built with
+  :func:`jaxsinter.packing.generate_mlcc_layer` (so that it is compacted between flat BT
+  interfaces), the BT-layer particles are then dropped and the cell is enlarged in z so that no
+  contact (nor neighbour-list pair) crosses the z boundary: the film has free top and bottom
+  surfaces, hence zero out-of-plane stress, and is periodic in-plane.
 
-BaTiO3 (pair 1-1)
-  No DEM value exists in the literature for BT grain-boundary diffusion. Chosen:
-  Q_b = ``BT_Q_B`` (300 kJ/mol: within the 300-500 kJ/mol range of apparent activation
-  energies reported for BaTiO3 densification), gamma_s = 1.0 J/m^2 (typical oxide surface
-  energy; alumina 0.905 in PHYSICS.md), psi = 140 deg, Omega = 1.2e-29 m^3 (per formula
-  unit / 5 atoms of the perovskite cell, 64.4e-30 m^3 / 5 ~ 1.3e-29), and a prefactor set
-  so that Delta_b(BT) / Delta_b(Ni) = ``BT_RATIO_AT_1150C`` at 1150 degC. With the 300 kJ/mol
-  gap to Ni, the ratio is ~1e-3 of that at 700 degC, so BT does not sinter while Ni does
-  and starts only above ~1100-1200 degC (see :func:`bt_onset_table`).
-  The contrast is deliberately bounded (> ~1e-5 of Ni over the whole ramp): the engine's
-  regularising drag is 1e-9 of the *mean* contact damping, and an "infinitely" stiff BT
-  would make that drag comparable to the Ni contacts' damping and slow Ni artificially.
+Constraint by the BT layers (:func:`film_cell`)
+  The explicit BT layer is replaced by its kinematics: the in-plane cell strain rates xx = yy
+  follow the free linear shrinkage rate of the BT dielectric, xy = 0; zz, yz, xz are prescribed
+  0 (no affine z motion: with free surfaces the film is stress-free in z and thins by particle
+  motion; a stress-controlled zz would be a zero-stiffness mode of the solve). The "free
+  monolayer" reference has xx, yy, xy stress-controlled (zero stress). Explicit BT particles
+  that barely sinter made the conjugate-gradient solve extremely stiff (2000 iterations per
+  step at Delta_BT / Delta_Ni = 3e-7); this formulation avoids them.
 
-Ni-BaTiO3 contacts (pairs 0-1)
-  Ni does not wet BT well and the two do not interdiffuse: gamma_s = ``NI_BT_GAMMA_S``
-  (0.5 J/m^2, a weak hetero-interface), psi = 150 deg, and the diffusion parameter of the
-  default mixing rule (geometric mean of the two Delta_ref, mean Q_b = 207.5 kJ/mol), i.e.
-  hetero-contacts are slower than Ni-Ni and faster than BT-BT.
+BaTiO3 shrinkage law (:class:`BTShrinkage`; no DEM value in the literature - a chosen,
+  plausible law). Linear (logarithmic) strain
+      eps_BT(t) = -eps_max [1 - exp(-Theta_BT(t) / Theta_0)],  Theta_BT = int exp(-Q_BT / R T) dt
+  with Q_BT = 400 kJ/mol (apparent activation energies of BaTiO3 densification are reported in
+  300-500 kJ/mol), eps_max = 0.15, and Theta_0 set so that on a 5 K/min ramp BT reaches half of
+  its final shrinkage at ``T_half_C`` = 1250 degC, i.e. BT shrinks mostly above ~1100 degC
+  (at 1150 degC it has shrunk ~1.6 % at 5 K/min, ~0.2 % at 50 K/min). It is integrated on the
+  host on the schedule and passed to the engine as a piecewise-linear strain-rate history
+  (``CellControl.strain_rate_history_per_s``).
 
-The constraint (why the constrained-layer cell)
-  :func:`mlcc_cell` returns ``CellControl.constrained_layer("z")``: zero in-plane strain
-  rate, zero out-of-plane stresses. This is the limit of a BT layer that does not shrink
-  in-plane while Ni sinters (its Delta_b is 1e-3 ... 1e-1 of Ni's). The alternative, a
-  fully stress-free cell in which the explicit BT particles carry the constraint, needs a
-  BT layer that is many decades stiffer than Ni to constrain it: that pushes the
-  conjugate-gradient solve and the engine's regularisation out of their accurate range
-  (see above), and BT's own in-plane shrinkage above 1150 degC is not part of the seed's
-  schedules. The BT particles are still explicit: they form the layer interfaces, sinter
-  by their own law and are free out of plane (the cell's z stress is zero).
+Ni (material 0, pair 0-0 is the engine's reference mechanism)
+  gamma_s = 2.0 J/m^2, Omega = 1.09e-29 m^3, Q_b = 115 kJ/mol, psi = 146 deg (PHYSICS.md section 1,
+  handbook values "unverified" there; psi equal to Cu's). delta_b D_0b: the handbook 3.5e-15
+  m^3/s makes 0.28 µm particles finish sintering below 400 degC (R^4 scaling of the kinetics),
+  far below the range where real sub-micron Ni pastes densify (~600-1100 degC; oxide skins,
+  organics and surface diffusion are not in the model). We keep the previous engineer's
+  *effective* prefactor ``NI_DELTA_D0B_EFFECTIVE`` = 3.5e-20 m^3/s (1e-5 of the handbook value).
 
-Consequence (PHYSICS.md section 2): the Ni layer's configuration is a function of
-Theta_Ni = int Delta_b^Ni dt and of the BT/Ni ratio history. At a fixed end temperature
-Theta_Ni(T_end) ~ 1/(heating rate), so faster heating leaves less time for the
-constrained Ni to de-sinter; :func:`theta_ni_at_end` gives that number.
+BaTiO3 additive (material 1, explicit nanoparticles inside the film)
+  Its own Arrhenius law with a higher activation energy than Ni, but floored for the solver:
+  Delta_b(BT-BT) / Delta_b(Ni) = ``additive_ratio_floor`` (1e-2) at ``T_floor_C`` (700 degC) and
+  ``additive_ratio_hot`` (0.1) at 1150 degC, i.e. Q_b(BT-BT) = Q_Ni + 59 kJ/mol = 174 kJ/mol
+  (the real contrast, with Q ~ 300-500 kJ/mol, would be 1e-5..1e-7 at 700 degC and is not
+  tractable for CG; the floor keeps the ratio >= 1e-2 over the whole run). Ni-BT contacts:
+  gamma_s = 0.5 J/m^2 (weak hetero-interface), psi = 150 deg, Delta_b the geometric mean of the
+  Ni-Ni and BT-BT laws (the default mixing rule). gamma_s(BT-BT) = 1.0 J/m^2, psi = 140 deg.
+
+Consequence (PHYSICS.md section 2): with the BT kinematics as a function of time, the Ni film's
+configuration depends on Theta_Ni and on the path eps_BT(Theta_Ni). On a ramp, a given Theta_Ni is
+reached at a higher temperature at a faster rate, where BT is relatively faster (higher Q), and
+Theta_Ni(T_end) ~ 1/(heating rate); both reduce the in-plane mismatch at fast heating.
 
 Sizes (:func:`default_distributions`): Ni radius lognormal, median 0.28 µm, sigma 0.2,
-truncated to 0.18-0.42 µm; BT layer radius 0.2 µm (sigma 0.15, 0.14-0.28 µm; coarser than
-real thin-layer BT to keep the particle count small); BT additive radius 0.12 µm
-(sigma 0.1, 0.09-0.16 µm; real additives are ~50 nm, which would multiply the particle
-count by ~15).
+truncated 0.18-0.42 µm; BT additive radius 0.12 µm (sigma 0.1, 0.09-0.16 µm; real additives
+are ~50 nm, which would multiply the particle count by ~15).
 """
 from __future__ import annotations
 
@@ -71,9 +67,13 @@ from .schedule import Schedule, from_segments
 from .simulate import CellControl
 
 NI_DELTA_D0B_HANDBOOK = NICKEL.delta_D0b  # 3.5e-15 m^3/s (PHYSICS.md section 1)
-NI_DELTA_D0B_EFFECTIVE = 3.5e-20  # m^3/s, effective (see module docstring)
-BT_Q_B = 300e3  # J/mol
-BT_RATIO_AT_1150C = 0.05  # Delta_b(BT) / Delta_b(Ni) at 1150 degC
+NI_DELTA_D0B_EFFECTIVE = 3.5e-20  # m^3/s, effective (module docstring)
+BT_Q_B = 400e3  # J/mol, BT shrinkage law
+BT_EPS_MAX = 0.15
+BT_T_HALF_C = 1250.0
+ADDITIVE_RATIO_FLOOR = 1e-2
+ADDITIVE_RATIO_HOT = 0.1
+T_FLOOR_C = 700.0
 NI_BT_GAMMA_S = 0.5  # J/m^2
 NI_BT_PSI_DEG = 150.0
 T_REF_K = 1273.15  # reference temperature of the centred Arrhenius law (1000 degC)
@@ -86,42 +86,93 @@ def nickel(delta_D0b: float = NI_DELTA_D0B_EFFECTIVE) -> Material:
                     NICKEL.density_kg_m3)
 
 
-def barium_titanate(ni: Material | None = None, Q_b: float = BT_Q_B, ratio_at_1150C: float = BT_RATIO_AT_1150C,
-                    gamma_s: float = 1.0, psi_deg: float = 140.0, omega: float = 1.2e-29) -> Material:
-    """BaTiO3 whose Delta_b equals ``ratio_at_1150C`` x Delta_b(Ni) at 1150 degC (values: module docstring)."""
-    ni = ni or nickel()
-    T = 1423.15
-    target = ratio_at_1150C * float(delta_b(T, ni.delta_D0b, ni.Q_b, ni.omega))
-    d0 = target / float(delta_b(T, 1.0, Q_b, omega))
-    return Material("BaTiO3", float(gamma_s), float(d0), float(Q_b), float(psi_deg), float(omega), 6020.0)
+def _ramp_theta(Q, T_end_K, rate_K_s, T0_K=300.0, n=4001):
+    T = np.linspace(T0_K, T_end_K, n)
+    return float(np.trapezoid(np.exp(-Q / (R_GAS * T)), T) / rate_K_s)
+
+
+@dataclasses.dataclass(frozen=True)
+class BTShrinkage:
+    """Free linear shrinkage of the BaTiO3 dielectric: eps = -eps_max [1 - exp(-Theta_BT / Theta_0)].
+
+    Theta_BT = int exp(-Q / R T) dt (s); Theta_0 such that on a 5 K/min ramp eps reaches
+    eps_max / 2 at T_half_C.
+    """
+
+    Q_J_mol: float = BT_Q_B
+    eps_max: float = BT_EPS_MAX
+    T_half_C: float = BT_T_HALF_C
+
+    @property
+    def theta_0(self) -> float:
+        return _ramp_theta(self.Q_J_mol, self.T_half_C + 273.15, 5.0 / 60.0) / np.log(2.0)
+
+    def strain(self, schedule: Schedule, times_s):
+        """eps_BT (log strain, negative = shrinkage) at the given times, from t = 0 of the schedule."""
+        t = np.asarray(times_s, float)
+        tf = np.linspace(0.0, schedule.duration_s, 20001)
+        T = np.interp(tf, schedule.times_s, schedule.temperatures_K)
+        f = np.exp(-self.Q_J_mol / (R_GAS * T))
+        th = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(tf))])
+        return -self.eps_max * (1.0 - np.exp(-np.interp(t, tf, th) / self.theta_0))
+
+    def rate_history(self, schedule: Schedule, n: int = 60):
+        """(times (n,), rates (n,)) piecewise-linear d eps_BT / dt (1/s) on the schedule."""
+        tk = np.linspace(0.0, schedule.duration_s, n)
+        tf = np.linspace(0.0, schedule.duration_s, 40 * (n - 1) + 1)
+        e = self.strain(schedule, tf)
+        de = np.gradient(e, tf)
+        # rates at the knots whose piecewise-linear interpolant integrates to the same strain
+        r = np.interp(tk, tf, de)
+        return tk, r
 
 
 @dataclasses.dataclass(frozen=True)
 class MLCCModel:
-    """Parameter choices of the two-material model (SI; defaults in the module docstring)."""
+    """Parameter choices of the film model (SI; defaults in the module docstring)."""
 
     ni_delta_D0b: float = NI_DELTA_D0B_EFFECTIVE
-    bt_Q_b: float = BT_Q_B
-    bt_ratio_at_1150C: float = BT_RATIO_AT_1150C
+    additive_ratio_floor: float = ADDITIVE_RATIO_FLOOR
+    additive_ratio_hot: float = ADDITIVE_RATIO_HOT
+    T_floor_C: float = T_FLOOR_C
     bt_gamma_s: float = 1.0
     ni_bt_gamma_s: float = NI_BT_GAMMA_S
     ni_bt_psi_deg: float = NI_BT_PSI_DEG
     eta: float = 0.01
     T_ref_K: float = T_REF_K
+    bt_Q_b: float = BT_Q_B
+    bt_eps_max: float = BT_EPS_MAX
+    bt_T_half_C: float = BT_T_HALF_C
 
-    def materials(self):
-        ni = nickel(self.ni_delta_D0b)
-        return ni, barium_titanate(ni, self.bt_Q_b, self.bt_ratio_at_1150C, self.bt_gamma_s)
+    def shrinkage(self) -> BTShrinkage:
+        return BTShrinkage(self.bt_Q_b, self.bt_eps_max, self.bt_T_half_C)
+
+    def additive_Q_b(self) -> float:
+        """Q_b of BT-BT contacts: the ratio to Ni goes from the floor at T_floor to the hot value at 1150 degC."""
+        T1, T2 = self.T_floor_C + 273.15, 1423.15
+        return NICKEL.Q_b + R_GAS * np.log(self.additive_ratio_hot / self.additive_ratio_floor) / (1 / T1 - 1 / T2)
 
     def params(self):
-        """:class:`SinterParams` with (2, 2) pair leaves: 0 = Ni, 1 = BaTiO3."""
-        for name in ("ni_delta_D0b", "bt_Q_b", "bt_ratio_at_1150C", "bt_gamma_s", "ni_bt_gamma_s"):
+        """:class:`SinterParams` with (2, 2) pair leaves: 0 = Ni, 1 = BaTiO3 additive."""
+        for name in ("ni_delta_D0b", "additive_ratio_floor", "additive_ratio_hot", "bt_gamma_s", "ni_bt_gamma_s"):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
                 raise InputError(f"mlcc.{name}", v, "must be finite and > 0")
-        ni, bt = self.materials()
-        return params_from_materials([ni, bt], self.T_ref_K, eta=self.eta, pair_overrides={
-            (0, 1): {"gamma_s": self.ni_bt_gamma_s, "psi": np.deg2rad(self.ni_bt_psi_deg)}})
+        if self.additive_ratio_hot < self.additive_ratio_floor:
+            raise InputError("mlcc.additive_ratio_hot", self.additive_ratio_hot,
+                             "must be >= additive_ratio_floor (BT has the higher activation energy)")
+        ni = nickel(self.ni_delta_D0b)
+        Tr = self.T_ref_K
+        L_ni = float(np.log(delta_b(Tr, ni.delta_D0b, ni.Q_b, ni.omega)))
+        Q_bt = self.additive_Q_b()
+        T1 = self.T_floor_C + 273.15
+        # ln ratio(T) = ln r_ref - (Q_bt - Q_ni)/R (1/T - 1/T_ref); ratio(T1) = floor
+        ln_r_ref = np.log(self.additive_ratio_floor) + (Q_bt - ni.Q_b) / R_GAS * (1 / T1 - 1 / Tr)
+        L_bt = L_ni + ln_r_ref
+        return params_from_materials([ni, ni], Tr, eta=self.eta, pair_overrides={
+            (1, 1): {"gamma_s": self.bt_gamma_s, "psi": np.deg2rad(140.0), "log_delta_ref": L_bt, "Q_b": Q_bt},
+            (0, 1): {"gamma_s": self.ni_bt_gamma_s, "psi": np.deg2rad(self.ni_bt_psi_deg),
+                     "log_delta_ref": 0.5 * (L_ni + L_bt), "Q_b": 0.5 * (ni.Q_b + Q_bt)}})
 
 
 def mlcc_params(**kw):
@@ -129,12 +180,32 @@ def mlcc_params(**kw):
     return MLCCModel(**kw).params()
 
 
-def mlcc_cell(constrained: bool = True) -> CellControl:
-    """Constrained layer (zero in-plane strain rate, zero out-of-plane stress) or a free cell."""
-    return CellControl.constrained_layer("z") if constrained else CellControl.free()
+FREE_FILM = (True, True, False, False, False, True)
 
 
-def mlcc_schedule(heating_rate_K_per_min: float, T_end_C: float = 1150.0, T_start_C: float = 500.0,
+def film_cell(mode: str = "bt", schedule: Schedule | None = None, model: MLCCModel = MLCCModel(),
+              n_knots: int = 60) -> CellControl:
+    """Cell control of the film.
+
+    mode "free": xx, yy, xy stress-free (free monolayer); "rigid": zero in-plane strain rate;
+    "bt": xx = yy follow the BT shrinkage rate on ``schedule``. zz, yz, xz are always prescribed 0.
+    """
+    if mode == "free":
+        return CellControl(FREE_FILM, (0.0,) * 6, (0.0,) * 6)
+    if mode == "rigid":
+        return CellControl((False,) * 6, (0.0,) * 6, (0.0,) * 6)
+    if mode == "bt":
+        if schedule is None:
+            raise InputError("film_cell.schedule", None, "mode 'bt' needs the schedule")
+        t, r = model.shrinkage().rate_history(schedule, n_knots)
+        rates = np.zeros((t.size, 6))
+        rates[:, 0] = rates[:, 1] = r
+        return CellControl((False,) * 6, (0.0,) * 6, (0.0,) * 6, tuple(t.tolist()),
+                           tuple(map(tuple, rates.tolist())))
+    raise InputError("film_cell.mode", mode, "use 'free', 'rigid' or 'bt'")
+
+
+def mlcc_schedule(heating_rate_K_per_min: float, T_end_C: float = 1150.0, T_start_C: float = 700.0,
                   hold_s: float = 0.0) -> Schedule:
     """Ramp from T_start to T_end (degC) at the heating rate (K/min), optional hold (s)."""
     r = float(heating_rate_K_per_min)
@@ -156,41 +227,61 @@ def default_distributions():
     return ni, bt, add
 
 
-def make_layer(seed: int = 0, ni_thickness_diameters: float = 2.5, bt_thickness_diameters: float = 2.0,
-               bt_additive: float = 0.0, lateral_size_um: float = 3.5, relative_density: float = 0.6,
-               ni_only: bool = False):
-    """An MLCC electrode packing (or, ``ni_only``, a Ni-only periodic layer of the same Ni content).
+def make_film(seed: int = 0, ni_thickness_diameters: float = 3.0, bt_additive: float = 0.0,
+              lateral_size_um: float = 5.0, relative_density: float = 0.6, n_target: int | None = None):
+    """The Ni electrode film (Ni + optional BT additive), free surfaces in z.
 
-    Returns (Packing, report) from :func:`jaxsinter.packing.generate_mlcc_layer`; ``ni_only``
-    returns a single-material-free-standing reference: the BT layer removed is replaced by
-    nothing, i.e. a Ni slab periodic in z (used for the free-sintering reference).
+    Returns a :class:`Packing` (materials 0 = "Ni", 1 = "BaTiO3" additive). ``n_target``
+    removes the particles farthest from the film mid-plane until that count (to equalise seeds).
     """
     from . import packing as pk
+    from .particles import Packing
 
     ni, bt, add = default_distributions()
     p, rep = pk.generate_mlcc_layer(ni, bt, ni_thickness_diameters=ni_thickness_diameters,
-                                    bt_thickness_diameters=bt_thickness_diameters,
-                                    bt_additive_volume_fraction=bt_additive,
+                                    bt_thickness_diameters=3.0, bt_additive_volume_fraction=bt_additive,
                                     additive_dist=add if bt_additive > 0 else None,
                                     lateral_size_um=lateral_size_um, relative_density=relative_density, seed=seed)
-    return p, rep
+    keep = rep.layer_index == 1
+    s = p.fractional_positions()
+    H = p.cell_m
+    # unwrap the film's z around its centre (the layer does not straddle the boundary)
+    z = s[keep, 2]
+    zc = np.angle(np.mean(np.exp(2j * np.pi * z))) / (2 * np.pi)
+    dz = np.mod(z - zc + 0.5, 1.0) - 0.5
+    x = (s[keep] @ H.T)
+    x[:, 2] = dz * H[2, 2]
+    r = p.radii_m[keep]
+    mats = p.materials[keep]
+    if n_target is not None and int(n_target) < r.size:
+        order = np.argsort(-np.abs(x[:, 2]), kind="stable")
+        drop = order[: r.size - int(n_target)]
+        m = np.ones(r.size, bool)
+        m[drop] = False
+        x, r, mats = x[m], r[m], mats[m]
+    rmax = float(r.max())
+    span = float(x[:, 2].max() - x[:, 2].min())
+    # a cubic cell when the film fits (see report: the neighbour list misses pairs in some
+    # non-cubic cells), else taller
+    Lz = max(span + 8.0 * rmax, float(H[0, 0]))
+    x[:, 2] += 0.5 * Lz - 0.5 * (x[:, 2].max() + x[:, 2].min())
+    Hn = np.array(H, float)
+    Hn[:, 2] = [0.0, 0.0, Lz]
+    return Packing(x, r, Hn, mats, MATERIAL_NAMES).validate(0.25)
 
 
 def theta_ni_at_end(schedule: Schedule, model: MLCCModel = MLCCModel(), n: int = 20001) -> float:
     """Theta_Ni = int Delta_b^Ni(T(t)) dt over the schedule (m^6/J)."""
-    ni, _ = model.materials()
+    ni = nickel(model.ni_delta_D0b)
     t = np.linspace(0, schedule.duration_s, n)
     T = np.interp(t, schedule.times_s, schedule.temperatures_K)
     return float(np.trapezoid(np.asarray(delta_b(T, ni.delta_D0b, ni.Q_b, ni.omega)), t))
 
 
-def bt_onset_table(model: MLCCModel = MLCCModel(), temperatures_C=(700, 900, 1000, 1100, 1150, 1200, 1300)):
-    """Delta_b ratios BT/Ni and NiBT/Ni at the given temperatures (a documentation helper)."""
-    ni, bt = model.materials()
-    out = {}
-    for Tc in temperatures_C:
-        T = Tc + 273.15
-        dn = float(delta_b(T, ni.delta_D0b, ni.Q_b, ni.omega))
-        db = float(delta_b(T, bt.delta_D0b, bt.Q_b, bt.omega))
-        out[Tc] = dict(bt_over_ni=db / dn, nibt_over_ni=np.sqrt(db / dn))
-    return out
+def film_density(packing) -> float:
+    """Solid fraction of the film slab: particle volume / (in-plane area x z extent of the Ni particles)."""
+    z = packing.positions_m[:, 2]
+    r = packing.radii_m
+    h = float(np.max(z + r) - np.min(z - r))
+    A = abs(np.linalg.det(packing.cell_m[:2, :2]))
+    return float(np.sum(4 / 3 * np.pi * r**3) / (A * h))

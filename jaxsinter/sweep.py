@@ -7,19 +7,20 @@ product of the vary lists; each variant is run on every seed (seeds ``packing.se
 :func:`jaxsinter.simulate.simulate_batch` call (schedules of different length are padded
 by simulate_batch, and every variant stops at the end of its own schedule). Packings of
 the same packing parameters but different seeds draw slightly different particle counts;
-they are equalised (``equalise_seeds``, default on) by removing BaTiO3-layer particles
-nearest the BT mid-plane (the plane farthest from the electrode) from the larger ones, so
+they are equalised (``equalise_seeds``, default on) by removing the film particles
+farthest from the film mid-plane (outermost surface particles) of the larger ones, so
 that a heating-rate sweep over several seeds is a single batch. Variants that change the
-packing composition (additive, thicknesses) differ in particle count by far more than a
-few BT particles and form their own batch (the engine needs equal N within a batch).
+packing composition (additive, thickness) differ in particle count by more and form their
+own batch (the engine needs equal N within a batch).
 
 Config sections (all optional; defaults in ``DEFAULT_CONFIG``)::
 
-    [packing]   seed, ni_thickness (Ni diameters), bt_thickness (BT diameters),
-                bt_additive (volume fraction of the Ni layer), lateral_size_um, relative_density
+    [packing]   seed, ni_thickness (Ni diameters), bt_additive (volume fraction of the film),
+                lateral_size_um, relative_density   (jaxsinter.mlcc.make_film)
     [schedule]  heating_rate (K/min), T_start_C, T_end_C, hold_s
-    [model]     constrained (bool), and any field of jaxsinter.mlcc.MLCCModel
-    [numerics]  max_delta_fraction, chunk_steps, cg_tol, pixel_fraction (pixel / min Ni radius)
+    [model]     cell ("bt" | "rigid" | "free", jaxsinter.mlcc.film_cell), any field of MLCCModel
+    [numerics]  max_delta_fraction, chunk_steps, cg_tol, cg_fixed_iterations, max_steps,
+                pixel_fraction (pixel / min Ni radius)
 
 Vary names: any key of the sections above (bare name, e.g. ``heating_rate``,
 ``bt_additive``, ``ni_thickness``, ``T_end_C``, ``ni_bt_gamma_s``); ``bt_additive`` may be
@@ -29,7 +30,8 @@ Output (HDF5, one file): ``/variants/<name>`` (B,) arrays of every varied name p
 ``seed``; ``/results/discontinuity``, ``final_density``, ``n_holes``, ``n_opened``,
 ``n_steps``, ``theta_ni`` (B,); hole areas ragged as ``/results/hole_areas_m2`` with
 ``/results/hole_offsets`` (B+1,); time series (B, K) NaN-padded under ``/series``
-(``time_s``, ``temperature_K``, ``relative_density``, ``discontinuity`` after every chunk);
+(``time_s``, ``temperature_K``, ``strain_xx``, ``discontinuity`` after every chunk); ``final_density`` is the film's
+slab density (:func:`jaxsinter.mlcc.film_density`);
 attributes ``config`` (TOML/JSON text) and ``vary`` (JSON).
 """
 from __future__ import annotations
@@ -45,15 +47,16 @@ import numpy as np
 from .errors import InputError
 
 DEFAULT_CONFIG = {
-    "packing": dict(seed=0, ni_thickness=2.5, bt_thickness=2.0, bt_additive=0.0, lateral_size_um=3.5,
-                    relative_density=0.6),
-    "schedule": dict(heating_rate=10.0, T_start_C=500.0, T_end_C=1150.0, hold_s=0.0),
-    "model": dict(constrained=True),
-    "numerics": dict(max_delta_fraction=0.03, chunk_steps=100, cg_tol=1e-8, pixel_fraction=0.125),
+    "packing": dict(seed=0, ni_thickness=3.0, bt_additive=0.0, lateral_size_um=5.0, relative_density=0.6),
+    "schedule": dict(heating_rate=10.0, T_start_C=700.0, T_end_C=1150.0, hold_s=0.0),
+    "model": dict(cell="bt"),
+    "numerics": dict(max_delta_fraction=0.05, chunk_steps=100, cg_tol=1e-6, cg_fixed_iterations=0,
+                     pixel_fraction=0.125, max_steps=200000),
 }
 ALIASES = {"bt_additive_volume_fraction": "bt_additive", "ni_thickness_diameters": "ni_thickness",
-           "bt_thickness_diameters": "bt_thickness", "rate": "heating_rate"}
-PACKING_KEYS = ("seed", "ni_thickness", "bt_thickness", "bt_additive", "lateral_size_um", "relative_density")
+           "rate": "heating_rate"}
+PACKING_KEYS = ("seed", "ni_thickness", "bt_additive", "lateral_size_um", "relative_density")
+MODEL_EXTRA = {"cell"}
 
 
 def _model_fields():
@@ -79,7 +82,7 @@ def load_config(path_or_dict=None) -> dict:
             raise InputError("config", str(path_or_dict), "file not found") from None
         except tomllib.TOMLDecodeError as e:
             raise InputError("config", str(path_or_dict), f"not valid TOML: {e}") from None
-    allowed_model = set(_model_fields()) | {"constrained"}
+    allowed_model = set(_model_fields()) | MODEL_EXTRA
     for sec, vals in user.items():
         if sec not in cfg:
             raise InputError(f"config[{sec}]", sec, f"unknown section; use {sorted(cfg)}")
@@ -98,7 +101,7 @@ def _section_of(name: str, cfg: dict) -> str:
     for sec in ("packing", "schedule", "numerics"):
         if name in cfg[sec]:
             return sec
-    if name in set(_model_fields()) | {"constrained"}:
+    if name in set(_model_fields()) | MODEL_EXTRA:
         return "model"
     raise InputError("vary", name, "unknown parameter; use a key of [packing], [schedule], [model] or [numerics]")
 
@@ -164,39 +167,13 @@ def _packing_key(c):
     return tuple((k, float(c["packing"][k])) for k in PACKING_KEYS)
 
 
-def make_packing(c):
-    from .mlcc import make_layer
+def make_packing(c, n_target=None):
+    from .mlcc import make_film
 
     p = c["packing"]
-    return make_layer(seed=int(p["seed"]), ni_thickness_diameters=float(p["ni_thickness"]),
-                      bt_thickness_diameters=float(p["bt_thickness"]), bt_additive=float(p["bt_additive"]),
-                      lateral_size_um=float(p["lateral_size_um"]), relative_density=float(p["relative_density"]))[0]
-
-
-def trim_bt_layer(packing, n_target: int):
-    """Remove BT-layer particles nearest the BT mid-plane until the packing has ``n_target`` particles.
-
-    The Ni layer (Ni and additive particles inside it) is untouched. Returns a new Packing.
-    """
-    from .particles import Packing
-
-    k = packing.n - int(n_target)
-    if k <= 0:
-        return packing
-    ni = packing.materials == 0
-    s = packing.fractional_positions()
-    zc = np.mean(s[ni, 2])  # Ni layer centre (no wrap: generate_mlcc_layer keeps it inside)
-    z_mid = np.mod(zc + 0.5, 1.0)
-    zmin, zmax = s[ni, 2].min(), s[ni, 2].max()
-    cand = np.flatnonzero((~ni) & ((s[:, 2] < zmin) | (s[:, 2] > zmax)))
-    if cand.size < k:
-        raise InputError("equalise_seeds", k, "not enough BT-layer particles to equalise particle counts")
-    dz = np.abs(s[cand, 2] - z_mid)
-    dz = np.minimum(dz, 1 - dz)
-    drop = cand[np.argsort(dz, kind="stable")[:k]]
-    keep = np.setdiff1d(np.arange(packing.n), drop)
-    return Packing(packing.positions_m[keep], packing.radii_m[keep], packing.cell_m, packing.materials[keep],
-                   packing.material_names)
+    return make_film(seed=int(p["seed"]), ni_thickness_diameters=float(p["ni_thickness"]),
+                     bt_additive=float(p["bt_additive"]), lateral_size_um=float(p["lateral_size_um"]),
+                     relative_density=float(p["relative_density"]), n_target=n_target)
 
 
 @dataclasses.dataclass
@@ -239,48 +216,56 @@ class SweepResult:
 
 def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: bool = True, shard: bool = True,
               equalise_seeds: bool = True, track: bool = True, progress: bool = False) -> SweepResult:
-    """Build and run the sweep. ``batch=False`` runs the variants one after another (reference)."""
+    """Build and run the sweep. ``batch=False`` runs the variants one after another (reference).
+
+    All variants of equal particle count run in ONE ``simulate_batch`` call (different heating
+    rates give different schedules and BT strain-rate histories, padded by simulate_batch).
+    Packings of different seeds but the same composition are equalised (``equalise_seeds``)
+    by removing the particles farthest from the film mid-plane of the larger ones; variants
+    of different composition (e.g. additive) have a different N and form their own batch.
+    """
     import jax.numpy as jnp
 
     from .discontinuity import DiscontinuityTracker, discontinuity
     from .engine import StepOptions
-    from .mlcc import MLCCModel, mlcc_cell, mlcc_schedule, theta_ni_at_end
+    from .mlcc import MLCCModel, film_cell, mlcc_schedule, theta_ni_at_end
     from .simulate import StopCondition, simulate_batch
 
     vary = dict(vary or {})
     t0 = time.perf_counter()
     variants = build_variants(cfg, vary, seeds)
-    # packings, generated once per distinct packing key
     cache = {}
     for v in variants:
         key = _packing_key(v.config)
         if key not in cache:
-            cache[key] = make_packing(v.config)
+            cache[key] = (make_packing(v.config), v.config)
     if equalise_seeds:
         by_comp = {}
         for key in cache:
             comp = tuple(kv for kv in key if kv[0] != "seed")
             by_comp.setdefault(comp, []).append(key)
         for comp, keys in by_comp.items():
-            n_min = min(cache[k].n for k in keys)
+            n_min = min(cache[k][0].n for k in keys)
             for k in keys:
-                cache[k] = trim_bt_layer(cache[k], n_min)
-    packs, params, scheds, cells = [], [], [], []
+                if cache[k][0].n > n_min:
+                    cache[k] = (make_packing(cache[k][1], n_target=n_min), cache[k][1])
+    packs, params, scheds, cells, models = [], [], [], [], []
     model_names = set(_model_fields())
     for v in variants:
         c = v.config
-        packs.append(cache[_packing_key(c)])
+        packs.append(cache[_packing_key(c)][0])
         m = MLCCModel(**{k: float(x) for k, x in c["model"].items() if k in model_names})
+        models.append(m)
         params.append(m.params())
         s = c["schedule"]
-        scheds.append(mlcc_schedule(float(s["heating_rate"]), float(s["T_end_C"]), float(s["T_start_C"]),
-                                    float(s["hold_s"])))
-        cells.append(mlcc_cell(bool(c["model"].get("constrained", True))))
+        sc = mlcc_schedule(float(s["heating_rate"]), float(s["T_end_C"]), float(s["T_start_C"]), float(s["hold_s"]))
+        scheds.append(sc)
+        cells.append(film_cell(str(c["model"].get("cell", "bt")), sc, m))
     num = cfg["numerics"]
     opts = StepOptions(max_delta_fraction=float(num["max_delta_fraction"]), chunk_steps=int(num["chunk_steps"]),
-                       cg_tol=float(num["cg_tol"]))
+                       cg_tol=float(num["cg_tol"]), cg_fixed_iterations=int(num["cg_fixed_iterations"]))
+    stop = StopCondition(max_steps=int(num["max_steps"]))
     pixel = lambda p: float(num["pixel_fraction"]) * float(p.radii_m[p.materials == 0].min())  # noqa: E731
-    # group variants into batches of equal particle count (and equal numerics)
     groups = {}
     for b, p in enumerate(packs):
         groups.setdefault(p.n if batch else ("seq", b), []).append(b)
@@ -289,16 +274,18 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
     for key, idx in groups.items():
         tr = DiscontinuityTracker([packs[b] for b in idx], pixel_size_m=pixel(packs[idx[0]])) if track else None
         res = simulate_batch([packs[b] for b in idx], [params[b] for b in idx], [scheds[b] for b in idx],
-                             [cells[b] for b in idx], StopCondition(), opts, dtype=jnp.float64,
+                             [cells[b] for b in idx], stop, opts, dtype=jnp.float64,
                              on_chunk=tr, progress=progress, shard=shard)
         for k, b in enumerate(idx):
             results[b] = res[k]
             o = res[k].observables
-            ser = dict(time_s=o["time_s"], temperature_K=o["temperature_K"], relative_density=o["relative_density"])
+            ser = dict(time_s=o["time_s"], temperature_K=o["temperature_K"], strain_xx=o["strain_xx"])
             if tr is not None:
                 a = tr.arrays(k)
                 ser.update(chunk_time_s=a["time_s"], discontinuity=a["discontinuity"])
             series[b] = ser
+    from .mlcc import film_density
+
     disc, holes, nh = [], [], []
     for b, r in enumerate(results):
         d = discontinuity(r.final_packing, "Ni", pixel_size_m=pixel(packs[b]))
@@ -307,12 +294,10 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
         nh.append(d.n_holes)
     out = SweepResult(
         variants=variants, vary=vary, config=cfg, discontinuity=np.array(disc),
-        final_density=np.array([r.observables["relative_density"][-1] for r in results]),
+        final_density=np.array([film_density(r.final_packing) for r in results]),
         n_holes=np.array(nh), n_opened=np.array([r.observables["n_opened"][-1] for r in results]),
         n_steps=np.array([r.n_steps for r in results]),
-        theta_ni=np.array([theta_ni_at_end(s, MLCCModel(**{k: float(x) for k, x in v.config["model"].items()
-                                                           if k in model_names}))
-                           for s, v in zip(scheds, variants)]),
+        theta_ni=np.array([theta_ni_at_end(s, m) for s, m in zip(scheds, models)]),
         hole_areas_m2=holes, series=series, final_packings=[r.final_packing for r in results],
         wall_s=time.perf_counter() - t0, n_batches=len(groups))
     out._results = results
@@ -340,7 +325,7 @@ def write_sweep_h5(path, res: SweepResult) -> None:
         r.create_dataset("hole_areas_m2", data=np.concatenate(res.hole_areas_m2) if res.hole_areas_m2 else [])
         r.create_dataset("hole_offsets", data=np.cumsum([0] + [h.size for h in res.hole_areas_m2]))
         s = f.create_group("series")
-        for name in ("time_s", "temperature_K", "relative_density", "chunk_time_s", "discontinuity"):
+        for name in ("time_s", "temperature_K", "strain_xx", "chunk_time_s", "discontinuity"):
             rows = [ser.get(name) for ser in res.series]
             if any(x is None for x in rows):
                 continue
@@ -434,7 +419,7 @@ def max_difference(a: SweepResult, b: SweepResult) -> dict:
         ds -= np.round(ds)
         dpos = max(dpos, float(np.abs(ds).max()))
         dcell = max(dcell, float(np.abs(pa.cell_m - pb.cell_m).max() / L))
-        for k in ("relative_density", "time_s", "n_contacts"):
+        for k in ("strain_xx", "time_s", "n_contacts"):
             xa, xb = ra.observables[k], rb.observables[k]
             if xa.shape != xb.shape:
                 return dict(positions=np.inf, cell=np.inf, observables=np.inf, discontinuity=np.inf)

@@ -104,8 +104,7 @@ def test_bundled_data_reads():
     import pathlib
 
     d = pathlib.Path(__file__).resolve().parent.parent / "data_synthetic"
-    if not (d / "regular.json").exists():
-        pytest.skip("data_synthetic not generated yet")
+    assert (d / "regular.json").exists(), "data_synthetic/regular.json is part of the repository"
     s = read_sample(d / "regular.json")
     assert len(s.runs) >= 3 and all(50 <= r.n <= 100 for r in s.runs)
     for r in s.runs:

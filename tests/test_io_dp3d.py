@@ -15,8 +15,7 @@ from jaxsinter.particles import Packing
 def reference_dir() -> Path:
     """The dp3D copper example: ../shared/reference/dp3d_cu400 relative to the repository root."""
     folder = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "dp3d_cu400"
-    if not folder.is_dir():
-        pytest.skip(f"reference data not found at {folder}")
+    assert folder.is_dir(), f"reference data not found at {folder} (CI lays ../shared beside the clone)"
     return folder
 
 

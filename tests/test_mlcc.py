@@ -1,33 +1,70 @@
-"""The two-material MLCC parameter set (values documented in jaxsinter/mlcc.py)."""
+"""The MLCC film model: parameters, BT shrinkage law, film geometry, and free vs constrained films."""
 import numpy as np
 import pytest
 
 from jaxsinter import mlcc
 from jaxsinter.errors import InputError
-from jaxsinter.params import NICKEL, delta_b
+from jaxsinter.params import NICKEL, R_GAS
 
 
-def test_pair_table_symmetric_and_documented_values():
-    p = mlcc.mlcc_params()
+def test_pair_table_and_additive_floor():
+    m = mlcc.MLCCModel()
+    p = m.params()
     for leaf in p.pair:
         a = np.asarray(leaf)
         assert a.shape == (2, 2) and np.allclose(a, a.T)
-    assert float(p.pair.Q_b[0, 0]) == NICKEL.Q_b == 115e3
-    assert float(p.pair.Q_b[1, 1]) == mlcc.BT_Q_B
-    assert float(p.pair.gamma_s[0, 0]) == 2.0
-    assert float(p.pair.gamma_s[0, 1]) == mlcc.NI_BT_GAMMA_S
-    # hetero-contact: geometric mean of Delta_ref, mean Q
-    L = np.asarray(p.pair.log_delta_ref)
-    assert L[0, 1] == pytest.approx(0.5 * (L[0, 0] + L[1, 1]))
+    assert float(p.pair.Q_b[0, 0]) == NICKEL.Q_b
+    assert float(p.pair.Q_b[1, 1]) > NICKEL.Q_b  # BT additive: higher activation energy
+    L, Q, Tr = np.asarray(p.pair.log_delta_ref), np.asarray(p.pair.Q_b), float(p.T_ref)
+
+    def ratio(T, i, j):
+        return np.exp(L[i, j] - L[0, 0] - (Q[i, j] - Q[0, 0]) / R_GAS * (1 / T - 1 / Tr))
+
+    assert ratio(973.15, 1, 1) == pytest.approx(mlcc.ADDITIVE_RATIO_FLOOR, rel=1e-9)
+    assert ratio(1423.15, 1, 1) == pytest.approx(mlcc.ADDITIVE_RATIO_HOT, rel=1e-9)
+    assert ratio(1000.0, 1, 1) > mlcc.ADDITIVE_RATIO_FLOOR  # floor holds over the run
+    with pytest.raises(InputError):
+        mlcc.mlcc_params(additive_ratio_floor=-1.0)
+    with pytest.raises(InputError):
+        mlcc.mlcc_schedule(0.0)
 
 
-def test_bt_sinters_only_at_high_temperature():
-    m = mlcc.MLCCModel()
-    tab = mlcc.bt_onset_table(m)
-    ratios = [tab[T]["bt_over_ni"] for T in sorted(tab)]
-    assert np.all(np.diff(ratios) > 0)  # BT catches up with Ni as T rises (higher Q)
-    assert tab[1150]["bt_over_ni"] == pytest.approx(mlcc.BT_RATIO_AT_1150C, rel=1e-9)
-    assert tab[700]["bt_over_ni"] < 1e-3 * tab[1150]["bt_over_ni"] * 10
+def test_bt_shrinkage_law_and_rate_history():
+    law = mlcc.BTShrinkage()
+    s5 = mlcc.mlcc_schedule(5.0, 1400.0, 25.0)
+    t = np.linspace(0, s5.duration_s, 2001)
+    e = law.strain(s5, t)
+    T = np.interp(t, s5.times_s, s5.temperatures_K) - 273.15
+    assert e[-1] < -0.9 * law.eps_max
+    assert np.interp(law.T_half_C, T, e) == pytest.approx(-0.5 * law.eps_max, rel=1e-2)
+    assert np.interp(1100.0, T, e) > -0.1 * law.eps_max  # BT shrinks mostly above ~1100 degC
+    # faster heating: less BT shrinkage by 1150 degC
+    e5 = law.strain(mlcc.mlcc_schedule(5.0), [mlcc.mlcc_schedule(5.0).duration_s])[0]
+    e50 = law.strain(mlcc.mlcc_schedule(50.0), [mlcc.mlcc_schedule(50.0).duration_s])[0]
+    assert e5 < e50 < 0
+    # the piecewise-linear rate history integrates to the strain
+    s = mlcc.mlcc_schedule(10.0)
+    tk, r = law.rate_history(s, 60)
+    assert np.trapezoid(r, tk) == pytest.approx(law.strain(s, [s.duration_s])[0], rel=2e-2)
+    c = mlcc.film_cell("bt", s)
+    h_t, h_r = c.history()
+    assert h_r.shape == (60, 6) and np.all(h_r[:, 2:] == 0) and np.allclose(h_r[:, 0], h_r[:, 1])
+    assert mlcc.film_cell("free").stress_controlled == (True, True, False, False, False, True)
+    assert not any(mlcc.film_cell("rigid").stress_controlled)
+
+
+def test_film_geometry_free_surfaces():
+    p = mlcc.make_film(seed=0)
+    assert set(np.unique(p.materials)) == {0}
+    z = p.positions_m[:, 2]
+    r = p.radii_m
+    gap = p.cell_m[2, 2] - (z.max() - z.min())
+    assert gap > 2 * 2 * r.max()  # no contact or listed pair across the z boundary
+    assert 150 <= p.n <= 400
+    q = mlcc.make_film(seed=0, bt_additive=0.1)
+    assert (q.materials == 1).sum() > 0
+    t = mlcc.make_film(seed=0, n_target=p.n - 5)
+    assert t.n == p.n - 5
 
 
 def test_theta_scales_inversely_with_heating_rate():
@@ -36,12 +73,4 @@ def test_theta_scales_inversely_with_heating_rate():
     assert th5 / th50 == pytest.approx(10.0, rel=1e-3)
 
 
-def test_effective_ni_prefactor_and_errors():
-    ni = mlcc.nickel()
-    assert ni.delta_D0b == mlcc.NI_DELTA_D0B_EFFECTIVE < mlcc.NI_DELTA_D0B_HANDBOOK
-    assert float(delta_b(1273.15, ni.delta_D0b, ni.Q_b, ni.omega)) > 0
-    with pytest.raises(InputError):
-        mlcc.mlcc_params(bt_Q_b=-1.0)
-    with pytest.raises(InputError):
-        mlcc.mlcc_schedule(0.0)
-    assert mlcc.mlcc_cell(True).stress_controlled == (False, False, True, True, True, False)
+

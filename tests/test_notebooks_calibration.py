@@ -10,8 +10,8 @@ NB = ROOT / "notebooks" / "calibration.ipynb"
 
 @pytest.mark.slow
 def test_calibration_notebook_executes(tmp_path):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
+    import nbformat
+    import nbclient
     if not (ROOT / "data_synthetic" / "regular.json").exists():
         pytest.fail("data_synthetic/ is missing; run data_synthetic/make_data.py")
     nb = nbformat.read(NB, as_version=4)

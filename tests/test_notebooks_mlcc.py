@@ -9,8 +9,8 @@ NB = ROOT / "notebooks" / "mlcc_sweep.ipynb"
 
 @pytest.mark.slow
 def test_mlcc_notebook_executes():
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
+    import nbformat
+    import nbclient
     nb = nbformat.read(NB, as_version=4)
     client = nbclient.NotebookClient(nb, timeout=600, kernel_name="python3",
                                      resources={"metadata": {"path": str(NB.parent)}})
