@@ -173,22 +173,30 @@ class _Neighbours:
     """Per-variant jax-md neighbour lists padded to a common capacity (host object)."""
 
     def __init__(self, displacement, H0, r_contact, skin, capacity_multiplier, dtype):
-        self.fns = partition.neighbor_list(
+        make = lambda disable: partition.neighbor_list(
             displacement, jnp.asarray(H0, dtype), r_cutoff=jnp.asarray(r_contact, dtype),
             dr_threshold=jnp.asarray(skin, dtype), fractional_coordinates=True,
-            format=partition.OrderedSparse, capacity_multiplier=capacity_multiplier)
-        self.lists = []
-        self.capacity = 0
+            format=partition.OrderedSparse, capacity_multiplier=capacity_multiplier, disable_cell_list=disable)
+        self.fns = make(False)
+        self._make = make
         self.reallocations = 0
+        self.brute_force = False
         self._update = jax.jit(lambda s, nb, H: nb.update(s, box=H))
 
-    def allocate(self, s, H):
+    def allocate(self, s, H, radii):
+        """Allocate on the host; checked against a KD-tree so that no contact is ever missing."""
         nb = self.fns.allocate(s, box=H)
         if nb.did_buffer_overflow:
             raise NeighborListError("neighbour list overflowed at allocation")
+        if not self.brute_force and not _holds(s, H, nb, radii):
+            # never drop contacts: fall back to jax-md's O(N^2) candidate search
+            self.fns, self.brute_force = self._make(True), True
+            nb = self.fns.allocate(s, box=H)
+        if not _holds(s, H, nb, radii):
+            raise NeighborListError("neighbour list misses overlapping pairs even without a cell list")
         return nb
 
-    def rebuild(self, s, H, nb):
+    def rebuild(self, s, H, nb, radii):
         """Forced rebuild: jax-md's own skin test ignores cell deformation in fractional mode."""
         forced = dataclasses.replace(nb, reference_position=jnp.mod(s + 0.5, 1.0))
         new = self._update(s, forced, H)
@@ -196,7 +204,7 @@ class _Neighbours:
         # triangular (inverted predicate in neighbor_list_fn); our cell is upper triangular by construction.
         if bool(new.did_buffer_overflow) or bool(new.cell_size_too_small):
             self.reallocations += 1
-            new = self.allocate(s, H)
+            new = self.allocate(s, H, radii)
         return new
 
     def padded(self, nb, capacity, N):
@@ -207,6 +215,25 @@ class _Neighbours:
         out = np.full((2, capacity), N, dtype=np.int32)
         out[:, :P] = idx
         return out
+
+
+def _holds(s, H, nb, radii) -> bool:
+    """True when every pair with R_i + R_j > d (KD-tree, minimum image) is listed in ``nb``."""
+    if radii is None:
+        return True
+    from .particles import pair_overlaps
+
+    s = np.asarray(s)
+    H = np.asarray(H)
+    i, j, _ = pair_overlaps(s @ H.T, radii, H)
+    if i.size == 0:
+        return True
+    N = s.shape[0]
+    idx = np.asarray(nb.idx)
+    ok = idx[0] < N
+    listed = np.minimum(idx[0][ok], idx[1][ok]).astype(np.int64) * N + np.maximum(idx[0][ok], idx[1][ok])
+    want = np.minimum(i, j).astype(np.int64) * N + np.maximum(i, j)
+    return bool(np.all(np.isin(want, listed)))
 
 
 def _pair_keys(idx, N):
@@ -284,7 +311,7 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
             jnp.asarray(p.fractional_positions(), dtype), jnp.asarray(p.cell_m, dtype),
             jnp.asarray(0.0, dtype), jnp.asarray(0.0, dtype))
         states.append(st)
-        lists.append(nbr.allocate(st.s, st.H))
+        lists.append(nbr.allocate(st.s, st.H, p.radii_m))
     capacity = max(int(nb.idx.shape[1]) for nb in lists)
     ever_keys = [np.asarray(k, np.int64) if k is not None else np.zeros(0, np.int64)
                  for k in (initial_ever_keys or [None] * B)]
@@ -395,7 +422,7 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
             new_lists = list(lists)
             for b in np.flatnonzero(frozen & ~done):
                 st = jax.tree_util.tree_map(lambda x: x[b], state_b)
-                new_lists[b] = nbr.rebuild(st.s, st.H, lists[b])
+                new_lists[b] = nbr.rebuild(st.s, st.H, lists[b], packings[b].radii_m)
             need = max(int(nb.idx.shape[1]) for nb in new_lists)
             occupancy_grew = need > capacity
             if occupancy_grew:

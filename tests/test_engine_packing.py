@@ -127,3 +127,25 @@ def test_vmap_over_parameter_sets_equals_loop(small_case):
             # measured: 7e-12 relative at most (round-off of vectorised reductions, amplified at
             # contact formation); the issue asked 1e-12, the sweep issue 1e-10
             np.testing.assert_allclose(b, a, rtol=3e-11, atol=3e-11 * np.abs(a).max())
+
+
+def test_neighbour_list_holds_every_contact_and_check_can_fail(cu400):
+    """The host check run on every allocation finds all KD-tree overlaps in the list, and a list
+    with one contact removed fails it."""
+    import dataclasses
+
+    from jaxsinter.simulate import _DISPLACEMENT, _holds, _Neighbours
+
+    s = jnp.asarray(cu400.fractional_positions())
+    H = jnp.asarray(cu400.cell_m)
+    nbr = _Neighbours(_DISPLACEMENT, cu400.cell_m, 2 * cu400.radii_m.max(), 0.3 * cu400.radii_m.mean(), 1.5,
+                      jnp.float64)
+    nb = nbr.allocate(s, H, cu400.radii_m)
+    assert _holds(s, H, nb, cu400.radii_m) and not nbr.brute_force
+    idx = np.asarray(nb.idx).copy()
+    from jaxsinter.particles import pair_overlaps
+
+    i, j, _ = pair_overlaps(np.asarray(s) @ np.asarray(H).T, cu400.radii_m, cu400.cell_m)
+    k = np.flatnonzero(((idx[0] == i[0]) & (idx[1] == j[0])) | ((idx[0] == j[0]) & (idx[1] == i[0])))
+    idx[:, k] = cu400.n
+    assert not _holds(s, H, dataclasses.replace(nb, idx=jnp.asarray(idx)), cu400.radii_m)
