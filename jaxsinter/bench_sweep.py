@@ -20,14 +20,10 @@ import time
 
 
 def _vmhwm_mib() -> float:
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("VmHWM:"):
-                    return float(line.split()[1]) / 1024.0
-    except OSError:
-        pass
-    return float("nan")
+    """Peak resident memory of this process (MiB), as in the engine benchmark."""
+    from .bench_engine import peak_rss_mb
+
+    return peak_rss_mb()
 
 
 def _lateral_for(n_particles: int) -> float:
