@@ -42,7 +42,6 @@ def _setup(n: int, seed: int = 3, chunk_steps: int = 50, t_end_s: float = 3.0):
     from jax_md import partition, space
 
     from jaxsinter import engine
-    from jaxsinter.simulate import _DISPLACEMENT
     from jaxsinter.packing import generate_packing
     from jaxsinter.params import COPPER, make_params
     from jaxsinter.size_distribution import SizeDistribution
@@ -69,7 +68,7 @@ def _setup(n: int, seed: int = 3, chunk_steps: int = 50, t_end_s: float = 3.0):
                           opened_outside=jnp.asarray(0, jnp.int32))
     params = make_params(gamma_s=COPPER.gamma_s, log_delta_ref=np.log(6e-27), Q_b=COPPER.Q_b,
                          psi_rad=np.deg2rad(COPPER.psi_deg), eta=0.01, T_ref_K=T)
-    chunk = engine.make_chunk(_DISPLACEMENT, engine.StepOptions(chunk_steps=chunk_steps, rotations=False, cg_tol=1e-11))
+    chunk = engine.make_chunk(engine.StepOptions(chunk_steps=chunk_steps, rotations=False, cg_tol=1e-11))
     return jax, jnp, engine, pk, state, aux, data, idx, params, chunk
 
 

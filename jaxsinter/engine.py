@@ -146,7 +146,7 @@ def skin_exhausted(s, H, s_ref, H_ref, r_contact, skin):
     return (phi >= 1.0) | ((r_contact + 2.0 * m) / (1.0 - phi) > r_contact + skin * 0.98)
 
 
-def make_step(displacement, opts: StepOptions):
+def make_step(opts: StepOptions):
     """Build the pure step function ``step((state, aux), params, data, idx) -> ((state, aux), record)``."""
 
     def step(state: State, aux: Aux, params: SinterParams, data: RunData, idx):
@@ -168,7 +168,7 @@ def make_step(displacement, opts: StepOptions):
         def pair_coeff(mi, mj):
             return pp.gamma_s[mi, mj], pp.psi[mi, mj], pp.eta[mi, mj], ratio[mi, mj]
 
-        c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff, displacement)
+        c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff)
         L_ref = jnp.cbrt(volume)
         n_active = jnp.sum(c.active)
         eps = rp.regularisation(c, N, opts.regularisation)
@@ -284,9 +284,9 @@ def sym_weights(dtype):
     return jnp.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0], dtype)
 
 
-def make_chunk(displacement, opts: StepOptions):
+def make_chunk(opts: StepOptions):
     """``chunk(state, aux, params, data, idx) -> (state, aux, records)``: ``opts.chunk_steps`` steps in one lax.scan."""
-    step = make_step(displacement, opts)
+    step = make_step(opts)
 
     def chunk(state, aux, params, data, idx):
         def body(carry, _):

@@ -295,14 +295,13 @@ def branch_vectors(s, H, i, j):
     return space.raw_transform(H, ds).T
 
 
-def build_contacts(s, H, radii, idx, materials, pair_coeff, displacement=None):
+def build_contacts(s, H, radii, idx, materials, pair_coeff):
     """Contact geometry and coefficients for the pairs of an OrderedSparse list.
 
     Args:
       s: (N,3) fractional positions; H: (3,3) cell (m); radii: (N,) (m);
       idx: (2,P) neighbour pairs, padding = N; materials: (N,) int;
       pair_coeff: function (mat_i, mat_j) -> (gamma_s, psi, eta, delta_ratio) per pair;
-      displacement: unused (kept for API stability); see :func:`branch_vectors`.
     """
     N = s.shape[0]
     valid = idx[0] < N

@@ -470,14 +470,14 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
 
 
 # jax-md's periodic_general displacement takes the current cell as the ``box`` keyword, so one
-# function serves every cell; the compiled chunks are then cached by the (static) options.
+# function serves the neighbour lists of every cell; compiled chunks are cached by the options.
 _DISPLACEMENT, _ = space.periodic_general(jnp.eye(3), fractional_coordinates=True)
 
 
 @functools.lru_cache(maxsize=16)
 def _compiled_chunks(options: StepOptions):
     """(chunk_b, chunk_jvp_b): jit(vmap) of a chunk over variants, and its forward-mode version."""
-    chunk = engine.make_chunk(_DISPLACEMENT, options)
+    chunk = engine.make_chunk(options)
     chunk_b = jax.jit(jax.vmap(chunk))
 
     def chunk_jvp_one(st, ax, pr, dt, ix, st_t, pr_t):

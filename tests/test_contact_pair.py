@@ -85,11 +85,9 @@ def test_tangential_force_from_imposed_sliding():
     delta_b = 3.7e-28
     s = jnp.asarray(pk.fractional_positions())
     H = jnp.asarray(pk.cell_m)
-    from jax_md import space
-    disp, _ = space.periodic_general(H, fractional_coordinates=True)
     idx = jnp.array([[0], [1]])
     coeff = lambda mi, mj: (1.72 + 0 * mi, PSI + 0 * mi, eta + 0 * mi, delta_b + 0 * mi)
-    c = rp.build_contacts(s, H, jnp.asarray(pk.radii_m), idx, jnp.zeros(2, int), coeff, disp)
+    c = rp.build_contacts(s, H, jnp.asarray(pk.radii_m), idx, jnp.zeros(2, int), coeff)
     u_slide = np.array([0.0, 3e-9, -2e-9])  # perpendicular to the pair axis (x)
     w = jnp.zeros((3, 2)).at[:, 1].set(u_slide)
     u = rp.Unknowns(w, jnp.zeros((3, 2)), jnp.zeros(6))
