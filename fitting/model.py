@@ -333,7 +333,11 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
             out[s] = mc
             if cache is not None:
                 cache.mkdir(parents=True, exist_ok=True)
-                (cache / f"master_{settings.key(meta, s)}.json").write_text(json.dumps(mc.to_json()))
+                # write then rename: parallel processes (pytest -n) may compute the same entry
+                dest = cache / f"master_{settings.key(meta, s)}.json"
+                tmp = dest.with_suffix(f".{os.getpid()}.tmp")
+                tmp.write_text(json.dumps(mc.to_json()))
+                os.replace(tmp, dest)
         if log:
             log(f"simulated {len(todo)} realisation(s) of {meta.get('sample')!r} (N={packs[0].n}): "
                 f"steps {[r.n_steps for r in res]}, {wall:.0f} s")

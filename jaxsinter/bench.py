@@ -36,7 +36,7 @@ def main(argv=None) -> int:
         out = run(sizes=(400, 1000) if args.quick else (4000, 32000))
     elif args.which == "sweep":
         from .bench_sweep import run
-        out = run()
+        out = run(batch_sizes=(2, 4) if args.quick else (8, 32), n_particles=230 if args.quick else 2000)
     else:
         from fitting.bench import run
         out = run(quick=args.quick)

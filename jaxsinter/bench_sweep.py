@@ -8,7 +8,9 @@ Throughput = B * steps / wall time of the timed call(s).
 
 ``run(batch_sizes=(8, 32), n_particles=...)`` returns a dict with, per B: batched and
 sequential seconds, steps/s, the ratio batched/sequential, and VmHWM (MiB) of each mode.
-The MLCC packing of ``n_particles`` is approximated through the in-plane cell size.
+The MLCC film of ``n_particles`` (default ~2 000, the issue's layer; ``--quick`` ~230) is
+approximated through the in-plane cell size, generated once in the parent process and passed
+to the subprocesses as an HDF5 packing file.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ def _lateral_for(n_particles: int) -> float:
     return 5.0 * (max(n_particles, 150) / 230.0) ** 0.5
 
 
-def _one(mode: str, B: int, n_particles: int, steps: int) -> dict:
+def _one(mode: str, B: int, packing_path: str, steps: int) -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -41,7 +43,9 @@ def _one(mode: str, B: int, n_particles: int, steps: int) -> dict:
     from .engine import StepOptions
     from .simulate import StopCondition, simulate_batch
 
-    p = mlcc.make_film(seed=0, lateral_size_um=_lateral_for(n_particles))
+    from .io_packing import load_packing
+
+    p = load_packing(packing_path)
     pr = mlcc.mlcc_params()
     rates = np.linspace(5.0, 50.0, B)
     scheds = [mlcc.mlcc_schedule(r, 1150.0, 1000.0) for r in rates]
@@ -70,17 +74,28 @@ def _one(mode: str, B: int, n_particles: int, steps: int) -> dict:
                 vmhwm_mib=_vmhwm_mib())
 
 
-def run(batch_sizes=(8, 32), n_particles: int = 230, steps: int = 10, timeout_s: float = 3000.0) -> dict:
+def run(batch_sizes=(8, 32), n_particles: int = 2000, steps: int = 10, timeout_s: float = 3000.0) -> dict:
     """Throughput and peak memory of batched vs sequential runs (each mode in a subprocess).
 
-    The default is the CI film (~230 particles, 60 CG iterations per step, 10 steps).
+    Default: a ~2 000-particle film (3 Ni diameters), 60 CG iterations per step, 10 steps.
     """
-    out = {"n_particles_requested": n_particles, "steps_per_variant": steps, "results": {}}
+    import tempfile
+
+    from . import mlcc
+    from .io_packing import save_packing
+
+    t0 = time.perf_counter()
+    p = mlcc.make_film(seed=0, lateral_size_um=_lateral_for(n_particles))
+    tmp = tempfile.TemporaryDirectory()
+    path = os.path.join(tmp.name, "film.h5")
+    save_packing(path, p)
+    out = {"n_particles_requested": n_particles, "n_particles": p.n, "packing_s": time.perf_counter() - t0,
+           "steps_per_variant": steps, "results": {}}
     for B in batch_sizes:
         row = {}
         for mode in ("batched", "sequential"):
             code = (f"import json; from jaxsinter.bench_sweep import _one; "
-                    f"print('JSON'+json.dumps(_one({mode!r}, {int(B)}, {int(n_particles)}, {int(steps)})))")
+                    f"print('JSON'+json.dumps(_one({mode!r}, {int(B)}, {path!r}, {int(steps)})))")
             env = dict(os.environ)
             cp = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=timeout_s,
                                 env=env)
@@ -98,7 +113,7 @@ def main(argv=None) -> int:
 
     ap = argparse.ArgumentParser(prog="python -m jaxsinter.bench sweep")
     ap.add_argument("--batch-sizes", default="8,32")
-    ap.add_argument("--n-particles", type=int, default=230)
+    ap.add_argument("--n-particles", type=int, default=2000)
     ap.add_argument("--steps", type=int, default=10)
     a = ap.parse_args(argv)
     res = run(tuple(int(x) for x in a.batch_sizes.split(",")), a.n_particles, a.steps)

@@ -1,4 +1,4 @@
-"""Command line: ``jaxsinter simulate | plot | pack | sweep``."""
+"""Command line: ``jaxsinter simulate | plot | pack | sweep | sweep-plot``."""
 from __future__ import annotations
 
 import argparse
@@ -43,6 +43,9 @@ def main(argv=None) -> int:
     if argv and argv[0] == "pack":
         from .pack_cli import main as pack_main
         return pack_main(argv[1:])
+    if argv and argv[0] == "sweep-plot":
+        from .sweep_cli import plot_main
+        return plot_main(argv[1:])
     if argv and argv[0] == "sweep":
         from .sweep_cli import main as sweep_main
         return sweep_main(argv[1:])
@@ -63,6 +66,7 @@ def main(argv=None) -> int:
     pp.set_defaults(func=_plot)
     sub.add_parser("pack", help="generate a packing (jaxsinter pack CONFIG.toml --out PACK.h5)")
     sub.add_parser("sweep", help="batched MLCC sweep (jaxsinter sweep CONFIG.toml --vary ... --out SWEEP.h5)")
+    sub.add_parser("sweep-plot", help="discontinuity figure of one or more sweep files (merged)")
     args = ap.parse_args(argv)
     from .errors import InputError
 

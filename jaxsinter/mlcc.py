@@ -34,8 +34,12 @@ Ni (material 0, pair 0-0 is the engine's reference mechanism)
   handbook values "unverified" there; psi equal to Cu's). delta_b D_0b: the handbook 3.5e-15
   m^3/s makes 0.28 µm particles finish sintering below 400 degC (R^4 scaling of the kinetics),
   far below the range where real sub-micron Ni pastes densify (~600-1100 degC; oxide skins,
-  organics and surface diffusion are not in the model). We keep the previous engineer's
-  *effective* prefactor ``NI_DELTA_D0B_EFFECTIVE`` = 3.5e-20 m^3/s (1e-5 of the handbook value).
+  organics and surface diffusion are not in the model). We use an *effective* prefactor
+  ``NI_DELTA_D0B_EFFECTIVE`` = 3.5e-19 m^3/s (1e-4 of the handbook value), chosen so that the
+  free 3-diameter film heated at 5 K/min from 700 to 1150 degC densifies over the whole ramp
+  (slab density 0.37 -> 0.76, measured) instead of before it; with 3.5e-20 a constrained
+  2-diameter film densified only 0.31 -> 0.35 by 1150 degC and the discontinuity hardly
+  depended on the heating rate.
 
 BaTiO3 additive (material 1, explicit nanoparticles inside the film)
   Its own Arrhenius law with a higher activation energy than Ni, but floored for the solver:
@@ -67,7 +71,7 @@ from .schedule import Schedule, from_segments
 from .simulate import CellControl
 
 NI_DELTA_D0B_HANDBOOK = NICKEL.delta_D0b  # 3.5e-15 m^3/s (PHYSICS.md section 1)
-NI_DELTA_D0B_EFFECTIVE = 3.5e-20  # m^3/s, effective (module docstring)
+NI_DELTA_D0B_EFFECTIVE = 3.5e-19  # m^3/s, effective (module docstring)
 BT_Q_B = 400e3  # J/mol, BT shrinkage law
 BT_EPS_MAX = 0.15
 BT_T_HALF_C = 1250.0

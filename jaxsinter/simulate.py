@@ -145,6 +145,7 @@ class RunResult:
     tangents: dict | None = None
     final_tangent: State | None = None
     ever_contact_keys: np.ndarray | None = None
+    batch_sizes: tuple = ()  # sizes the vmapped batch ran at (it shrinks as variants finish)
 
     def at_times(self, times_s, name="relative_density"):
         """Linear interpolation of an observable at given times (s)."""
@@ -167,6 +168,31 @@ def _record_columns(rec: dict) -> dict:
         else:
             out[k] = v
     return out
+
+
+@dataclasses.dataclass(frozen=True)
+class NeighbourGeometry:
+    """Neighbour-list geometry shared by a batch: cutoff r_contact_m (m), skin_m (m), min_capacity (pairs)."""
+
+    r_contact_m: float
+    skin_m: float
+    min_capacity: int = 0
+
+    @staticmethod
+    def of(packings: Sequence[Packing], skin_fraction: float = 0.3, min_capacity: int = 0) -> "NeighbourGeometry":
+        """Cutoff 2 r_max (1 + 1e-6) and skin ``skin_fraction`` x mean radius over all packings."""
+        rmax = max(float(p.radii_m.max()) for p in packings)
+        rmean = float(np.mean([p.radii_m.mean() for p in packings]))
+        return NeighbourGeometry(2.0 * rmax * (1.0 + 1e-6), skin_fraction * rmean, int(min_capacity))
+
+    def with_capacity_for(self, packings: Sequence[Packing], multiplier: float = 2.0) -> "NeighbourGeometry":
+        """The same geometry with ``min_capacity`` = multiplier x the most candidate pairs
+        (centres closer than r_contact + skin, KD-tree on the host) of any of the packings."""
+        from .particles import pair_overlaps
+
+        reach = 0.5 * (self.r_contact_m + self.skin_m)
+        most = max(pair_overlaps(p.positions_m, np.full(p.n, reach), p.cell_m)[0].size for p in packings)
+        return dataclasses.replace(self, min_capacity=int(np.ceil(multiplier * most)) + 16)
 
 
 class _Neighbours:
@@ -250,7 +276,8 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
                    on_chunk: Callable | None = None, progress: bool = False,
                    initial_states: Sequence[State] | None = None,
                    initial_ever_keys: Sequence[np.ndarray] | None = None,
-                   shard: bool = True) -> list[RunResult]:
+                   shard: bool = True, neighbour_geometry: "NeighbourGeometry | None" = None,
+                   compact: bool = True) -> list[RunResult]:
     """Run B variants (same particle count) as one vmapped computation.
 
     Args:
@@ -265,6 +292,15 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
       shard: when several devices are visible and B is a multiple of their count, the
         variant axis is sharded across them (``jax.sharding.NamedSharding`` on a 1-D mesh);
         results are identical to an unsharded run.
+      compact: once a quarter of the batch has finished, the finished variants leave it (the
+        chunk is recompiled for the smaller batch): under vmap a finished variant costs as much
+        per step as a running one, so a sweep of heating rates would otherwise run every
+        variant for as long as the slowest.
+      neighbour_geometry: cutoff, skin and minimum pair capacity to use instead of those
+        derived from these packings (:func:`neighbour_geometry`). The skin also caps the step
+        (a tenth of it per particle), and the capacity sets the padding of every pair sum, so
+        a variant run alone reproduces its batched run to round-off only with the batch's
+        geometry.
     Returns:
       one RunResult per variant.
     """
@@ -298,10 +334,10 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
             T.append(T[-1])
         return np.array(t), np.array(T)
 
-    rmax = max(float(p.radii_m.max()) for p in packings)
-    rmean = float(np.mean([p.radii_m.mean() for p in packings]))
-    r_contact = 2.0 * rmax * (1.0 + 1e-6)
-    skin = skin_fraction * rmean
+    geo = neighbour_geometry if neighbour_geometry is not None else NeighbourGeometry.of(packings, skin_fraction)
+    r_contact, skin = geo.r_contact_m, geo.skin_m
+    if r_contact < 2.0 * max(float(p.radii_m.max()) for p in packings):
+        raise InputError("neighbour_geometry.r_contact_m", r_contact, "must be at least twice the largest radius")
     H0 = packings[0].cell_m
     nbr = _Neighbours(_DISPLACEMENT, H0, r_contact, skin, capacity_multiplier, dtype)
 
@@ -312,7 +348,7 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
             jnp.asarray(0.0, dtype), jnp.asarray(0.0, dtype))
         states.append(st)
         lists.append(nbr.allocate(st.s, st.H, p.radii_m))
-    capacity = max(int(nb.idx.shape[1]) for nb in lists)
+    capacity = max([int(nb.idx.shape[1]) for nb in lists] + [int(geo.min_capacity)])
     ever_keys = [np.asarray(k, np.int64) if k is not None else np.zeros(0, np.int64)
                  for k in (initial_ever_keys or [None] * B)]
 
@@ -387,6 +423,12 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
         from tqdm import tqdm
         bar = tqdm(total=100, unit="%", desc="sintering")
     total_steps = np.zeros(B, int)
+    max_steps = np.array([s.max_steps for s in stops])
+    # ``active``: original indices of the variants still in the (compacted) batch, in batch order
+    active = np.arange(B)
+    final = {}  # original index -> (state, ever keys) of a variant that left the batch
+    n_dev = len(jax.devices()) if shard else 1
+    batch_sizes = [B]
     while True:
         if tan_b is None:
             state_b, aux_b, rec = chunk_b(state_b, aux_b, params_b, data_b, idx_b)
@@ -396,18 +438,18 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
         valid = np.asarray(rec["valid"])
         cols = _record_columns(jax.device_get(rec))
         tcols = _record_columns(jax.device_get(rec_t)) if tan_b is not None else None
-        for b in range(B):
-            new = {k: v[b][valid[b]] for k, v in cols.items()}
-            for k, v in new.items():
-                rows[b].setdefault(k, []).append(v)
+        for k, b in enumerate(active):
+            new = {name: v[k][valid[k]] for name, v in cols.items()}
+            for name, v in new.items():
+                rows[b].setdefault(name, []).append(v)
             if tcols is not None:
-                for k, v in tcols.items():
+                for name, v in tcols.items():
                     if np.asarray(v).dtype.kind == "f":
-                        tan_rows[b].setdefault(k, []).append(np.asarray(v)[b][:, valid[b]])
-            if on_chunk is not None and valid[b].any():
-                on_chunk(b, new, jax.tree_util.tree_map(lambda x: x[b], state_b), ever_keys_of(b, idx_b, aux_b))
-        total_steps += valid.sum(axis=1)
-        done = np.asarray(aux_b.done) | (total_steps >= np.array([s.max_steps for s in stops]))
+                        tan_rows[b].setdefault(name, []).append(np.asarray(v)[k][:, valid[k]])
+            if on_chunk is not None and valid[k].any():
+                on_chunk(b, new, jax.tree_util.tree_map(lambda x: x[k], state_b), ever_keys_of(k, idx_b, aux_b))
+            total_steps[b] += valid[k].sum()
+        done = np.asarray(aux_b.done) | (total_steps[active] >= max_steps[active])
         frozen = np.asarray(aux_b.frozen)
         if bar is not None:
             last = [r["relative_density"][-1][-1] if r.get("relative_density") and len(r["relative_density"][-1]) else np.nan
@@ -416,13 +458,40 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
             frac = min(100, int(100 * np.mean([_progress(rows[b], stops[b], data_list[b]) for b in range(B)])))
             bar.update(max(0, frac - bar.n))
         if done.all():
+            for k, b in enumerate(active):
+                final[b] = (jax.tree_util.tree_map(lambda x: x[k], state_b), ever_keys_of(k, idx_b, aux_b),
+                            None if tan_b is None else jax.tree_util.tree_map(lambda x: x[k], tan_b))
             break
+        if compact and done.sum() * 4 >= done.size:
+            # finished variants leave the batch (a vmapped step costs the same for a finished
+            # variant as for a running one); the batch keeps a multiple of the device count
+            keep = list(np.flatnonzero(~done))
+            spare = [k for k in np.flatnonzero(done)]
+            while n_dev > 1 and len(keep) % n_dev and spare:
+                keep.append(spare.pop())
+            keep = np.array(sorted(keep))
+        if compact and done.sum() * 4 >= done.size and keep.size < active.size:
+            for k in np.setdiff1d(np.arange(active.size), keep):
+                b = active[k]
+                final[b] = (jax.tree_util.tree_map(lambda x: x[k], state_b), ever_keys_of(k, idx_b, aux_b),
+                            None if tan_b is None else jax.tree_util.tree_map(lambda x: x[k], tan_b))
+            sel = jnp.asarray(keep)
+            put = _batch_sharder(keep.size) if shard else (lambda x: x)
+            take = lambda tree: put(jax.tree_util.tree_map(lambda x: x[sel], tree))  # noqa: E731
+            state_b, aux_b, params_b, data_b, idx_b = (take(state_b), take(aux_b), take(params_b), take(data_b),
+                                                       take(idx_b))
+            if tan_b is not None:
+                tan_b, tan_params_b = take(tan_b), take(tan_params_b)
+            active, done, frozen = active[keep], done[keep], frozen[keep]
+            lists = [lists[k] for k in keep]
+            batch_sizes.append(int(keep.size))
         if frozen.any():
             n_rebuilds += 1
             new_lists = list(lists)
-            for b in np.flatnonzero(frozen & ~done):
-                st = jax.tree_util.tree_map(lambda x: x[b], state_b)
-                new_lists[b] = nbr.rebuild(st.s, st.H, lists[b], packings[b].radii_m)
+            for k in np.flatnonzero(frozen & ~done):
+                b = active[k]
+                st = jax.tree_util.tree_map(lambda x: x[k], state_b)
+                new_lists[k] = nbr.rebuild(st.s, st.H, lists[k], packings[b].radii_m)
             need = max(int(nb.idx.shape[1]) for nb in new_lists)
             occupancy_grew = need > capacity
             if occupancy_grew:
@@ -430,15 +499,16 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
             idx_np = np.asarray(idx_b)
             ever_np = np.asarray(aux_b.ever)
             idx_list, ever_list, outside = [], [], []
-            for b in range(B):
-                if (frozen[b] and not done[b]) or occupancy_grew:
-                    i, e, o = fresh_idx_and_ever(b, new_lists[b], idx_np[b], ever_np[b])
+            for k, b in enumerate(active):
+                if (frozen[k] and not done[k]) or occupancy_grew:
+                    i, e, o = fresh_idx_and_ever(b, new_lists[k], idx_np[k], ever_np[k])
                 else:
-                    i = idx_np[b]
-                    e = ever_np[b]
-                    o = int(np.asarray(data_b.opened_outside)[b])
+                    i = idx_np[k]
+                    e = ever_np[k]
+                    o = int(np.asarray(data_b.opened_outside)[k])
                 idx_list.append(i); ever_list.append(e); outside.append(o)
             lists = new_lists
+            put = _batch_sharder(active.size) if shard else (lambda x: x)
             idx_b = put(jnp.asarray(np.stack(idx_list)))
             s_ref = jnp.where(jnp.asarray(frozen)[:, None, None], state_b.s, aux_b.s_ref)
             H_ref = jnp.where(jnp.asarray(frozen)[:, None, None], state_b.H, aux_b.H_ref)
@@ -453,19 +523,17 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     for b in range(B):
         obs = {k: np.concatenate(v) for k, v in rows[b].items()}
         # append the final state as the last row of the state observables
-        st = jax.tree_util.tree_map(lambda x: x[b], state_b)
+        st, ev_keys, final_t = final[b]
         obs = _append_final(obs, st, data_list[b])
         tang = None
-        final_t = None
         if tan_b is not None:
             tang = {k: np.concatenate(v, axis=1) for k, v in tan_rows[b].items()}
-            final_t = jax.tree_util.tree_map(lambda x: x[b], tan_b)
             tang = _append_final_tangent(tang, st, final_t, data_list[b])
         H = np.asarray(st.H)
         final_packing = Packing(np.asarray(st.s) @ H.T, packings[b].radii_m, H, packings[b].materials,
                                 packings[b].material_names)
         results.append(RunResult(obs, st, final_packing, int(total_steps[b]), n_rebuilds, nbr.reallocations,
-                                 tang, final_t, np.union1d(ever_keys[b], ever_keys_of(b, idx_b, aux_b))))
+                                 tang, final_t, np.union1d(ever_keys[b], ev_keys), tuple(batch_sizes)))
     return results
 
 
@@ -497,10 +565,16 @@ def _compiled_chunks(options: StepOptions):
     return chunk_b, jax.jit(jax.vmap(chunk_jvp_one))
 
 
+def batch_is_sharded(B: int) -> bool:
+    """True when a batch of B variants is sharded by :func:`simulate_batch` (several devices dividing B)."""
+    n = len(jax.devices())
+    return n >= 2 and B % n == 0
+
+
 def _batch_sharder(B: int):
     """device_put every leaf with its leading (variant) axis sharded over all devices, if they divide B."""
     devices = jax.devices()
-    if len(devices) < 2 or B % len(devices) != 0:
+    if not batch_is_sharded(B):
         return lambda tree: tree
     from jax.sharding import Mesh, NamedSharding, PartitionSpec
 

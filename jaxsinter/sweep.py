@@ -194,6 +194,7 @@ class SweepResult:
     final_packings: list
     wall_s: float = 0.0
     n_batches: int = 0
+    sharded: bool = False  # True when at least one batch was sharded across devices
 
     def values(self, name):
         if name == "seed":
@@ -229,7 +230,7 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
     from .discontinuity import DiscontinuityTracker, discontinuity
     from .engine import StepOptions
     from .mlcc import MLCCModel, film_cell, mlcc_schedule, theta_ni_at_end
-    from .simulate import StopCondition, simulate_batch
+    from .simulate import NeighbourGeometry, StopCondition, batch_is_sharded, simulate_batch
 
     vary = dict(vary or {})
     t0 = time.perf_counter()
@@ -268,14 +269,24 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
     pixel = lambda p: float(num["pixel_fraction"]) * float(p.radii_m[p.materials == 0].min())  # noqa: E731
     groups = {}
     for b, p in enumerate(packs):
-        groups.setdefault(p.n if batch else ("seq", b), []).append(b)
+        groups.setdefault(p.n, []).append(b)
+    # one neighbour geometry (cutoff, skin, pair capacity) per batch, used by the sequential
+    # reference runs too: the skin caps the step and the capacity sets the padding of the pair
+    # sums, so only with the same geometry is "batched == sequential" a test of vmap alone
+    geometry = {}
+    for n, idx in groups.items():
+        sel = [packs[b] for b in idx]
+        geometry[n] = NeighbourGeometry.of(sel).with_capacity_for(sel)
+    if not batch:
+        groups = {("seq", b): [b] for b in range(len(packs))}
     results = [None] * len(variants)
     series = [None] * len(variants)
     for key, idx in groups.items():
         tr = DiscontinuityTracker([packs[b] for b in idx], pixel_size_m=pixel(packs[idx[0]])) if track else None
         res = simulate_batch([packs[b] for b in idx], [params[b] for b in idx], [scheds[b] for b in idx],
                              [cells[b] for b in idx], stop, opts, dtype=jnp.float64,
-                             on_chunk=tr, progress=progress, shard=shard)
+                             on_chunk=tr, progress=progress, shard=shard,
+                             neighbour_geometry=geometry[packs[idx[0]].n])
         for k, b in enumerate(idx):
             results[b] = res[k]
             o = res[k].observables
@@ -299,7 +310,8 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
         n_steps=np.array([r.n_steps for r in results]),
         theta_ni=np.array([theta_ni_at_end(s, m) for s, m in zip(scheds, models)]),
         hole_areas_m2=holes, series=series, final_packings=[r.final_packing for r in results],
-        wall_s=time.perf_counter() - t0, n_batches=len(groups))
+        wall_s=time.perf_counter() - t0, n_batches=len(groups),
+        sharded=bool(batch and shard and any(batch_is_sharded(len(ix)) for ix in groups.values())))
     out._results = results
     return out
 
@@ -349,6 +361,40 @@ def read_sweep_h5(path) -> dict:
     ha = out["results"]["hole_areas_m2"]
     out["holes"] = [ha[off[b]:off[b + 1]] for b in range(len(off) - 1)]
     return out
+
+
+def merge_sweeps(datas) -> dict:
+    """Concatenate sweeps read by :func:`read_sweep_h5` along the variant axis.
+
+    The merged ``vary`` is the union of the varied names; a sweep that did not vary a name
+    gets the value of its own base configuration (``packing`` / ``schedule`` / ``model``
+    section) for every variant, so runs made in several calls form one figure.
+    """
+    datas = list(datas)
+    if not datas:
+        raise InputError("sweeps", 0, "nothing to merge")
+    names = []
+    for d in datas:
+        names += [n for n in d["vary"] if n not in names]
+    variants = {n: [] for n in names + ["seed"]}
+    results, holes = {}, []
+    for d in datas:
+        B = len(d["results"]["discontinuity"])
+        for n in names + ["seed"]:
+            if n in d["variants"]:
+                variants[n].append(np.asarray(d["variants"][n], float))
+            else:
+                sec = _section_of(n, d["config"])
+                v = d["config"][sec].get(n)
+                if not isinstance(v, (int, float)):
+                    raise InputError(f"merge: {n}", v, "not varied and not a number in the base config")
+                variants[n].append(np.full(B, float(v)))
+        for k in ("discontinuity", "final_density", "n_holes", "n_opened", "n_steps", "theta_ni"):
+            results.setdefault(k, []).append(np.asarray(d["results"][k]))
+        holes += list(d["holes"])
+    return dict(vary={n: sorted(set(np.concatenate(variants[n]).tolist())) for n in names},
+                config=datas[0]["config"], variants={n: np.concatenate(v) for n, v in variants.items()},
+                results={k: np.concatenate(v) for k, v in results.items()}, holes=holes, series={})
 
 
 def summarise_arrays(variants: dict, values: np.ndarray, names) -> list[dict]:

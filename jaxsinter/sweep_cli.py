@@ -54,5 +54,30 @@ def main(argv=None) -> int:
     return 0
 
 
+def plot_main(argv=None) -> int:
+    """``jaxsinter sweep-plot A.h5 [B.h5 ...] --out FIG.png [--x heating_rate] [--group bt_additive]``:
+    merge sweep files (:func:`jaxsinter.sweep.merge_sweeps`), print mean +- std per group, plot."""
+    ap = argparse.ArgumentParser(prog="jaxsinter sweep-plot")
+    ap.add_argument("files", nargs="+", help="sweep HDF5 files from `jaxsinter sweep`")
+    ap.add_argument("--out", required=True, help="PNG to write")
+    ap.add_argument("--x", default="heating_rate")
+    ap.add_argument("--group", default=None)
+    args = ap.parse_args(argv)
+    from . import sweep
+
+    try:
+        data = sweep.merge_sweeps([sweep.read_sweep_h5(f) for f in args.files])
+        names = [args.x] + ([args.group] if args.group else [n for n in data["vary"] if n != args.x][:1])
+        for row in sweep.summarise_arrays(data["variants"], data["results"]["discontinuity"], names):
+            keys = ", ".join(f"{k}={row[k]:g}" for k in names)
+            print(f"{keys}: discontinuity {100 * row['mean']:.2f} ± {100 * row['std']:.2f} % (n={row['n']})")
+        sweep.plot_sweep(data, args.out, x=args.x, group=args.group)
+    except (InputError, FileNotFoundError, OSError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"-> {args.out}")
+    return 0
+
+
 if __name__ == "__main__":
     sys.exit(main())

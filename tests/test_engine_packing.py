@@ -129,6 +129,29 @@ def test_vmap_over_parameter_sets_equals_loop(small_case):
             np.testing.assert_allclose(b, a, rtol=3e-11, atol=3e-11 * np.abs(a).max())
 
 
+def test_finished_variants_leave_the_batch(small_case):
+    """Variants that stop early leave the vmapped batch (compaction); the others go on unchanged."""
+    pk, pr, sched, _ = small_case
+    # converged solves (cg_tol 1e-12): a fixed, unconverged iteration count amplifies the
+    # last-bit differences between batch sizes (XLA does not evaluate them bitwise alike)
+    opts = StepOptions(rotations=False, cg_tol=1e-12, chunk_steps=10)
+    stops = [StopCondition(time_s=4.0), StopCondition(time_s=15.0), StopCondition(time_s=15.0),
+             StopCondition(time_s=2.0)]
+    sets = [pr._replace(pair=pr.pair._replace(eta=pr.pair.eta * f)) for f in (1.0, 2.0, 0.5, 4.0)]
+    batch = simulate_batch([pk] * 4, sets, [sched] * 4, CellControl.free(), stops, opts)
+    assert batch[0].batch_sizes[0] == 4 and min(batch[0].batch_sizes) <= 2, batch[0].batch_sizes
+    for p, st, rb in zip(sets, stops, batch):
+        rl = simulate(pk, p, sched, CellControl.free(), st, opts)
+        assert rl.n_steps == rb.n_steps
+        assert rb.observables["time_s"][-1] == pytest.approx(st.time_s, rel=1e-9)
+        for name in ("time_s", "relative_density", "strain_zz"):
+            a, b = rl.observables[name], rb.observables[name]
+            np.testing.assert_allclose(b, a, rtol=1e-10, atol=1e-10 * np.abs(a).max())
+        # fractional positions: measured 4.4e-10 at most (4 of 1200 coordinates, loosely bonded
+        # particles amplify round-off); a variant mixed up with another would differ by ~1e-3
+        np.testing.assert_allclose(np.asarray(rb.final_state.s), np.asarray(rl.final_state.s), atol=1e-8)
+
+
 def test_neighbour_list_holds_every_contact_and_check_can_fail(cu400):
     """The host check run on every allocation finds all KD-tree overlaps in the list, and a list
     with one contact removed fails it."""

@@ -74,3 +74,43 @@ def test_theta_scales_inversely_with_heating_rate():
 
 
 
+
+
+@pytest.mark.slow
+def test_constrained_film_opens_discontinuities_free_film_closes_them(tmp_path):
+    """Seed's MLCC result at 50 K/min (700 -> 1150 degC), one batch of two variants: the film
+    whose in-plane strain follows BaTiO3 opens holes (> 2 %), the stress-free film closes them
+    (< 1 %). Measured (seed 0, max_delta_fraction 0.05): green 1.03 %, constrained 2.63 %."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from jaxsinter.discontinuity import DiscontinuityTracker, discontinuity
+    from jaxsinter.engine import StepOptions
+    from jaxsinter.io_packing import load_packing, save_packing
+    from jaxsinter.simulate import StopCondition, simulate_batch
+
+    p = mlcc.make_film(seed=0)
+    m = mlcc.MLCCModel()
+    s = mlcc.mlcc_schedule(50.0)
+    cells = [mlcc.film_cell("bt", s, m), mlcc.film_cell("free")]
+    pix = 0.125 * float(p.radii_m.min())
+    green = discontinuity(p, "Ni", pixel_size_m=pix).discontinuity
+    tr = DiscontinuityTracker([p, p], pixel_size_m=pix)
+    res = simulate_batch([p, p], [m.params()] * 2, [s, s], cells, StopCondition(),
+                         StepOptions(max_delta_fraction=0.1, chunk_steps=500), on_chunk=tr)
+    bt, free = res
+    d_bt = discontinuity(bt.final_packing, "Ni", pixel_size_m=pix)
+    d_free = discontinuity(free.final_packing, "Ni", pixel_size_m=pix)
+    assert d_bt.discontinuity > 0.02 and d_bt.discontinuity > green + 0.01, (green, d_bt.discontinuity)
+    assert d_free.discontinuity < 0.01 and d_free.discontinuity < green, (green, d_free.discontinuity)
+    assert d_bt.n_holes >= 1 and d_bt.hole_areas_m2.sum() == pytest.approx(
+        d_bt.discontinuity * abs(np.linalg.det(bt.final_packing.cell_m[:2, :2])), rel=1e-9)
+    # the in-plane strain is the prescribed BT shrinkage; the free film shrinks far more
+    e_bt = mlcc.BTShrinkage().strain(s, [s.duration_s])[0]
+    assert bt.observables["strain_xx"][-1] == pytest.approx(e_bt, abs=2e-4)
+    assert free.observables["strain_xx"][-1] < 10 * e_bt
+    # tracked during the run == computed from the final state == from a saved and re-read state
+    assert tr.arrays(0)["discontinuity"][-1] == pytest.approx(d_bt.discontinuity, abs=1e-12)
+    save_packing(tmp_path / "film.h5", bt.final_packing)
+    d_saved = discontinuity(load_packing(tmp_path / "film.h5"), "Ni", pixel_size_m=pix)
+    assert d_saved.discontinuity == d_bt.discontinuity

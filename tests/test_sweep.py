@@ -10,10 +10,14 @@ import pytest
 from jaxsinter import sweep
 from jaxsinter.errors import InputError
 
-# a short run (40 steps from 1000 degC) of the default film; a fixed number of CG iterations
-# makes batched and sequential runs take identical iterations, so they must agree to round-off
+# A short run (40 steps from 1000 degC) of the default film. XLA does not evaluate a vmapped
+# program bitwise like the unbatched one (the matvec differs in the last bit), so the comparison
+# needs solves converged far below 1e-10 (cg_tol 1e-12): an unconverged CG (fixed iterations)
+# amplifies those last-bit differences to 1e-8 in the spins of loosely bonded particles after a
+# single step (measured), which measures the solver, not the batching.
 EQ_CFG = {"schedule": {"T_start_C": 1000.0, "T_end_C": 1150.0},
-          "numerics": {"chunk_steps": 20, "cg_fixed_iterations": 60, "max_steps": 40}}
+          "numerics": {"chunk_steps": 20, "cg_tol": 1e-12, "max_steps": 40}}
+EQ_VARY = {"heating_rate": [20.0, 50.0]}
 
 
 def test_parse_and_build_variants():
@@ -35,3 +39,59 @@ def test_parse_and_build_variants():
 def test_default_config_file_loads():
     cfg = sweep.load_config(os.path.join(os.path.dirname(__file__), "..", "data_synthetic", "mlcc_sweep.toml"))
     assert cfg["model"]["cell"] == "bt"
+
+
+def _assert_equal_runs(d):
+    # sweep results and per-step observables (strain, time, contacts, density): relative 1e-10;
+    # particle positions (fractional, absolute) are reported by max_difference as well and are
+    # held to 1e-7 (round-off amplified by the near-singular modes of loosely bonded particles)
+    assert d["observables"] < 1e-10 and d["cell"] < 1e-10 and d["discontinuity"] < 1e-10, d
+    assert d["positions"] < 1e-7, d
+
+
+@pytest.mark.slow
+def test_batched_sweep_equals_sequential(tmp_path):
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    cfg = sweep.load_config(EQ_CFG)
+    a = sweep.run_sweep(cfg, EQ_VARY, seeds=1, batch=True, shard=False)
+    b = sweep.run_sweep(cfg, EQ_VARY, seeds=1, batch=False)
+    assert a.n_batches == 1 and b.n_batches == 2
+    assert list(a.n_steps) == list(b.n_steps) == [40, 40]
+    _assert_equal_runs(sweep.max_difference(a, b))
+    # the two variants differ (different heating rates), so the comparison is not vacuous
+    sa = [r.observables["temperature_K"][-1] for r in a._results]
+    assert abs(sa[0] - sa[1]) > 1e-3
+    path = tmp_path / "s.h5"
+    sweep.write_sweep_h5(path, a)
+    back = sweep.read_sweep_h5(path)
+    assert np.allclose(back["variants"]["heating_rate"], [20.0, 50.0])
+    assert np.array_equal(back["results"]["discontinuity"], a.discontinuity)
+    sweep.plot_sweep(back, tmp_path / "s.png")
+    assert (tmp_path / "s.png").stat().st_size > 0
+
+
+SHARD_SCRIPT = """
+import json, sys, jax
+jax.config.update("jax_enable_x64", True)
+assert len(jax.devices()) == 2, jax.devices()
+from jaxsinter import sweep
+cfg = sweep.load_config(json.loads(sys.argv[1]))
+vary = json.loads(sys.argv[2])
+a = sweep.run_sweep(cfg, vary, seeds=1, batch=True, shard=True)
+b = sweep.run_sweep(cfg, vary, seeds=1, batch=False)
+print("JSON" + json.dumps(dict(sweep.max_difference(a, b), sharded=a.sharded)))
+"""
+
+
+@pytest.mark.slow
+def test_sharded_sweep_equals_sequential():
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    root = os.path.join(os.path.dirname(__file__), "..")
+    cp = subprocess.run([sys.executable, "-c", SHARD_SCRIPT, json.dumps(EQ_CFG), json.dumps(EQ_VARY)],
+                        capture_output=True, text=True, cwd=root, env=env, timeout=1200)
+    assert cp.returncode == 0, cp.stderr[-3000:]
+    d = json.loads([ln for ln in cp.stdout.splitlines() if ln.startswith("JSON")][-1][4:])
+    assert d.pop("sharded") is True
+    _assert_equal_runs(d)
