@@ -56,8 +56,10 @@ reached at a higher temperature at a faster rate, where BT is relatively faster 
 Theta_Ni(T_end) ~ 1/(heating rate); both reduce the in-plane mismatch at fast heating.
 
 Sizes (:func:`default_distributions`): Ni radius lognormal, median 0.28 µm, sigma 0.2,
-truncated 0.18-0.42 µm; BT additive radius 0.12 µm (sigma 0.1, 0.09-0.16 µm; real additives
-are ~50 nm, which would multiply the particle count by ~15).
+truncated 0.18-0.42 µm; BT additive median radius 0.2 µm (sigma 0.1; real additives are ~50 nm,
+which would multiply the particle count by ~60). With 0.12 µm additive particles (N = 542 for
+the 5 µm film) a 5 K/min run had not reached its first neighbour-list rebuild after 20 min:
+the time to a given neck scales as R^4, so the smallest contacts set the step.
 """
 from __future__ import annotations
 
@@ -221,18 +223,25 @@ def mlcc_schedule(heating_rate_K_per_min: float, T_end_C: float = 1150.0, T_star
     return from_segments(T_start_C + 273.15, segs)
 
 
-def default_distributions():
+ADDITIVE_MEDIAN_RADIUS_UM = 0.2
+
+
+def default_distributions(additive_median_radius_um: float = ADDITIVE_MEDIAN_RADIUS_UM):
     """(ni, bt_layer, bt_additive) :class:`SizeDistribution` of radius (µm), see module docstring."""
     from .size_distribution import SizeDistribution
 
     ni = SizeDistribution.lognormal(0.28, 0.2, quantity="radius", truncate_um=(0.18, 0.42))
     bt = SizeDistribution.lognormal(0.20, 0.15, quantity="radius", truncate_um=(0.14, 0.28))
-    add = SizeDistribution.lognormal(0.12, 0.1, quantity="radius", truncate_um=(0.09, 0.16))
+    r = float(additive_median_radius_um)
+    if not (np.isfinite(r) and r > 0):
+        raise InputError("additive_median_radius_um", r, "must be > 0 (µm)")
+    add = SizeDistribution.lognormal(r, 0.1, quantity="radius", truncate_um=(0.75 * r, 1.33 * r))
     return ni, bt, add
 
 
 def make_film(seed: int = 0, ni_thickness_diameters: float = 3.0, bt_additive: float = 0.0,
-              lateral_size_um: float = 5.0, relative_density: float = 0.6, n_target: int | None = None):
+              lateral_size_um: float = 5.0, relative_density: float = 0.6, n_target: int | None = None,
+              additive_median_radius_um: float = ADDITIVE_MEDIAN_RADIUS_UM):
     """The Ni electrode film (Ni + optional BT additive), free surfaces in z.
 
     Returns a :class:`Packing` (materials 0 = "Ni", 1 = "BaTiO3" additive). ``n_target``
@@ -241,7 +250,7 @@ def make_film(seed: int = 0, ni_thickness_diameters: float = 3.0, bt_additive: f
     from . import packing as pk
     from .particles import Packing
 
-    ni, bt, add = default_distributions()
+    ni, bt, add = default_distributions(additive_median_radius_um)
     p, rep = pk.generate_mlcc_layer(ni, bt, ni_thickness_diameters=ni_thickness_diameters,
                                     bt_thickness_diameters=3.0, bt_additive_volume_fraction=bt_additive,
                                     additive_dist=add if bt_additive > 0 else None,

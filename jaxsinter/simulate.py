@@ -457,10 +457,14 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
             bar.set_postfix(density=f"{np.nanmean(last):.4f}", steps=int(total_steps.sum()))
             frac = min(100, int(100 * np.mean([_progress(rows[b], stops[b], data_list[b]) for b in range(B)])))
             bar.update(max(0, frac - bar.n))
+        def leave(k):
+            """Keep the final state, contact keys and tangent of batch position k."""
+            final[active[k]] = (jax.tree_util.tree_map(lambda x: x[k], state_b), ever_keys_of(k, idx_b, aux_b),
+                                None if tan_b is None else jax.tree_util.tree_map(lambda x: x[k], tan_b))
+
         if done.all():
-            for k, b in enumerate(active):
-                final[b] = (jax.tree_util.tree_map(lambda x: x[k], state_b), ever_keys_of(k, idx_b, aux_b),
-                            None if tan_b is None else jax.tree_util.tree_map(lambda x: x[k], tan_b))
+            for k in range(active.size):
+                leave(k)
             break
         if compact and done.sum() * 4 >= done.size:
             # finished variants leave the batch (a vmapped step costs the same for a finished
@@ -472,9 +476,7 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
             keep = np.array(sorted(keep))
         if compact and done.sum() * 4 >= done.size and keep.size < active.size:
             for k in np.setdiff1d(np.arange(active.size), keep):
-                b = active[k]
-                final[b] = (jax.tree_util.tree_map(lambda x: x[k], state_b), ever_keys_of(k, idx_b, aux_b),
-                            None if tan_b is None else jax.tree_util.tree_map(lambda x: x[k], tan_b))
+                leave(k)
             sel = jnp.asarray(keep)
             put = _batch_sharder(keep.size) if shard else (lambda x: x)
             take = lambda tree: put(jax.tree_util.tree_map(lambda x: x[sel], tree))  # noqa: E731

@@ -16,7 +16,8 @@ own batch (the engine needs equal N within a batch).
 Config sections (all optional; defaults in ``DEFAULT_CONFIG``)::
 
     [packing]   seed, ni_thickness (Ni diameters), bt_additive (volume fraction of the film),
-                lateral_size_um, relative_density   (jaxsinter.mlcc.make_film)
+                lateral_size_um, relative_density, additive_radius_um (median, µm)
+                (jaxsinter.mlcc.make_film)
     [schedule]  heating_rate (K/min), T_start_C, T_end_C, hold_s
     [model]     cell ("bt" | "rigid" | "free", jaxsinter.mlcc.film_cell), any field of MLCCModel
     [numerics]  max_delta_fraction, chunk_steps, cg_tol, cg_fixed_iterations, max_steps,
@@ -47,7 +48,8 @@ import numpy as np
 from .errors import InputError
 
 DEFAULT_CONFIG = {
-    "packing": dict(seed=0, ni_thickness=3.0, bt_additive=0.0, lateral_size_um=5.0, relative_density=0.6),
+    "packing": dict(seed=0, ni_thickness=3.0, bt_additive=0.0, lateral_size_um=5.0, relative_density=0.6,
+                    additive_radius_um=0.2),
     "schedule": dict(heating_rate=10.0, T_start_C=700.0, T_end_C=1150.0, hold_s=0.0),
     "model": dict(cell="bt"),
     "numerics": dict(max_delta_fraction=0.05, chunk_steps=100, cg_tol=1e-6, cg_fixed_iterations=0,
@@ -55,7 +57,7 @@ DEFAULT_CONFIG = {
 }
 ALIASES = {"bt_additive_volume_fraction": "bt_additive", "ni_thickness_diameters": "ni_thickness",
            "rate": "heating_rate"}
-PACKING_KEYS = ("seed", "ni_thickness", "bt_additive", "lateral_size_um", "relative_density")
+PACKING_KEYS = ("seed", "ni_thickness", "bt_additive", "lateral_size_um", "relative_density", "additive_radius_um")
 MODEL_EXTRA = {"cell"}
 
 
@@ -173,7 +175,8 @@ def make_packing(c, n_target=None):
     p = c["packing"]
     return make_film(seed=int(p["seed"]), ni_thickness_diameters=float(p["ni_thickness"]),
                      bt_additive=float(p["bt_additive"]), lateral_size_um=float(p["lateral_size_um"]),
-                     relative_density=float(p["relative_density"]), n_target=n_target)
+                     relative_density=float(p["relative_density"]), n_target=n_target,
+                     additive_median_radius_um=float(p["additive_radius_um"]))
 
 
 @dataclasses.dataclass

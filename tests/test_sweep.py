@@ -95,3 +95,26 @@ def test_sharded_sweep_equals_sequential():
     d = json.loads([ln for ln in cp.stdout.splitlines() if ln.startswith("JSON")][-1][4:])
     assert d.pop("sharded") is True
     _assert_equal_runs(d)
+
+
+def test_merge_sweeps_fills_unvaried_names_from_the_base_config():
+    cfg = sweep.load_config({"packing": {"bt_additive": 0.1}})
+
+    def fake(vary, variants, disc, c):
+        B = len(disc)
+        res = {k: np.zeros(B) for k in ("final_density", "n_holes", "n_opened", "n_steps", "theta_ni")}
+        res["discontinuity"] = np.asarray(disc)
+        return dict(vary=vary, config=c, variants=variants, results=res, holes=[np.zeros(0)] * B, series={})
+
+    a = fake({"heating_rate": [5.0, 50.0]}, {"heating_rate": np.array([5.0, 50.0]), "seed": np.array([0, 0])},
+             [0.06, 0.01], sweep.load_config())
+    b = fake({"heating_rate": [5.0]}, {"heating_rate": np.array([5.0]), "seed": np.array([1])}, [0.04], cfg)
+    m = sweep.merge_sweeps([a, b])
+    assert m["vary"] == {"heating_rate": [5.0, 50.0]}
+    assert list(m["results"]["discontinuity"]) == [0.06, 0.01, 0.04] and list(m["variants"]["seed"]) == [0, 0, 1]
+    m2 = sweep.merge_sweeps([b, fake({"bt_additive": [0.0]}, {"bt_additive": np.array([0.0]), "seed": np.array([2])},
+                                     [0.05], sweep.load_config())])
+    assert list(m2["variants"]["bt_additive"]) == [0.1, 0.0]  # b's base config gives its additive
+    assert list(m2["variants"]["heating_rate"]) == [5.0, 10.0]  # the default config's rate
+    with pytest.raises(InputError):
+        sweep.merge_sweeps([])

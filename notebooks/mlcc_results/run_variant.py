@@ -1,0 +1,64 @@
+"""One MLCC film run (700 -> 1150 degC ramp), as used for the results in this folder.
+
+    python run_variant.py SEED HEATING_RATE_K_PER_MIN {bt|free} BT_ADDITIVE [N_TARGET] [--out DIR]
+
+Writes DIR/s{seed}_r{rate}_{cell}_a{additive}.json (green and final discontinuity, holes, film
+slab densities, steps, wall time) and the final packing (.h5). Model: jaxsinter.mlcc defaults;
+max_delta_fraction 0.1 (the 50 K/min seed-0 run gives 2.633 % at 0.1 and 2.63 % at 0.05).
+N_TARGET trims the film to that many particles (outermost first), as `jaxsinter sweep` does to
+equalise seeds (226 = seed 0's count).
+"""
+import argparse
+import json
+import os
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import numpy as np  # noqa: E402
+
+from jaxsinter import mlcc  # noqa: E402
+from jaxsinter.discontinuity import discontinuity  # noqa: E402
+from jaxsinter.engine import StepOptions  # noqa: E402
+from jaxsinter.io_packing import save_packing  # noqa: E402
+from jaxsinter.simulate import StopCondition, simulate_batch  # noqa: E402
+
+ap = argparse.ArgumentParser()
+ap.add_argument("seed", type=int)
+ap.add_argument("rate", type=float, help="heating rate (K/min)")
+ap.add_argument("cell", choices=["bt", "free"])
+ap.add_argument("additive", type=float, help="BT additive volume fraction of the film")
+ap.add_argument("n_target", type=int, nargs="?", default=None)
+ap.add_argument("--out", default=".")
+a = ap.parse_args()
+
+pk = mlcc.make_film(seed=a.seed, bt_additive=a.additive, n_target=a.n_target)
+m = mlcc.MLCCModel()
+sc = mlcc.mlcc_schedule(a.rate)
+pix = 0.125 * pk.radii_m[pk.materials == 0].min()
+d0 = discontinuity(pk, "Ni", pixel_size_m=pix).discontinuity
+t0 = time.time()
+
+
+def progress(b, rows, st, ever):
+    H = np.asarray(st.H)
+    P = pk.__class__(np.asarray(st.s) @ H.T, pk.radii_m, H, pk.materials, pk.material_names)
+    d = discontinuity(P, "Ni", pixel_size_m=pix).discontinuity
+    print(f"wall {time.time() - t0:6.1f} s  T {rows['temperature_K'][-1] - 273.15:7.1f} C  discontinuity {100 * d:.2f} %",
+          flush=True)
+
+
+r = simulate_batch([pk], [m.params()], [sc], [mlcc.film_cell(a.cell, sc, m)], StopCondition(),
+                   StepOptions(max_delta_fraction=0.1, chunk_steps=500), on_chunk=progress)[0]
+d = discontinuity(r.final_packing, "Ni", pixel_size_m=pix)
+tag = f"s{a.seed}_r{a.rate:g}_{a.cell}_a{a.additive:g}"
+os.makedirs(a.out, exist_ok=True)
+save_packing(os.path.join(a.out, f"{tag}.h5"), r.final_packing)
+out = dict(seed=a.seed, rate=a.rate, cell=a.cell, additive=a.additive, n=pk.n, green=d0,
+           discontinuity=d.discontinuity, n_holes=d.n_holes, hole_areas_um2=(d.hole_areas_m2 * 1e12).tolist(),
+           film_density0=mlcc.film_density(pk), film_density=mlcc.film_density(r.final_packing),
+           steps=r.n_steps, wall_s=time.time() - t0)
+print("RESULT " + json.dumps(out), flush=True)
+with open(os.path.join(a.out, f"{tag}.json"), "w") as f:
+    json.dump(out, f, indent=1)

@@ -1,0 +1,63 @@
+"""Table and figure of the MLCC runs in this folder (the s*_r*_*.json files of run_variant.py).
+
+    python summarise.py            # prints the table, writes discontinuity.png
+
+Mean +- standard deviation (ddof = 1) over packing seeds, per (cell, heating rate, additive).
+"""
+import glob
+import json
+import os
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def load(folder=HERE):
+    return [json.load(open(f)) for f in sorted(glob.glob(os.path.join(folder, "s*_r*_*.json")))]
+
+
+def table(runs):
+    groups = {}
+    for r in runs:
+        groups.setdefault((r["cell"], r["rate"], r["additive"]), []).append(r)
+    rows = []
+    for (cell, rate, add), rs in sorted(groups.items()):
+        d = np.array([r["discontinuity"] for r in rs])
+        g = np.array([r["green"] for r in rs])
+        rows.append(dict(cell=cell, rate=rate, additive=add, seeds=sorted(r["seed"] for r in rs), n=len(rs),
+                         mean=float(d.mean()), std=float(d.std(ddof=1)) if d.size > 1 else 0.0,
+                         green_mean=float(g.mean()), values=d.tolist()))
+    return rows
+
+
+def figure(rows, path):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    for cell, add, mk in (("bt", 0.0, "o-"), ("bt", 0.1, "s--"), ("free", 0.0, "^:")):
+        rr = sorted([r for r in rows if r["cell"] == cell and r["additive"] == add], key=lambda r: r["rate"])
+        if rr:
+            label = {"bt": "constrained (BT shrinkage)", "free": "free film"}[cell] + (f", {add:g} BT additive" if add else "")
+            ax.errorbar([r["rate"] for r in rr], [100 * r["mean"] for r in rr], yerr=[100 * r["std"] for r in rr],
+                        fmt=mk, capsize=3, label=f"{label} (n={rr[0]['n']})")
+    ax.set_xscale("log")
+    ax.set_xlabel("heating rate to 1150 °C (K/min)")
+    ax.set_ylabel("discontinuity (%)")
+    ax.set_title("Ni electrode, 3 diameters thick (mean ± std over seeds)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    rows = table(load())
+    for r in rows:
+        print(f"{r['cell']:5s} {r['rate']:5g} K/min additive {r['additive']:g}: "
+              f"{100 * r['mean']:.2f} ± {100 * r['std']:.2f} % (seeds {r['seeds']}; green {100 * r['green_mean']:.2f} %; "
+              f"values {[round(100 * v, 2) for v in r['values']]})")
+    figure(rows, os.path.join(HERE, "discontinuity.png"))
