@@ -36,6 +36,7 @@ def figure(rows, path):
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
     for cell, add, mk in (("bt", 0.0, "o-"), ("bt", 0.1, "s--"), ("free", 0.0, "^:")):
@@ -44,10 +45,21 @@ def figure(rows, path):
             label = {"bt": "constrained (BT shrinkage)", "free": "free film"}[cell] + (f", {add:g} BT additive" if add else "")
             ax.errorbar([r["rate"] for r in rr], [100 * r["mean"] for r in rr], yerr=[100 * r["std"] for r in rr],
                         fmt=mk, capsize=3, label=f"{label} (n={rr[0]['n']})")
+    # the additive runs against the runs without additive on the same seeds (paired comparison)
+    for r in [r for r in rows if r["cell"] == "bt" and r["additive"] > 0]:
+        same = [p for p in rows if p["cell"] == "bt" and p["additive"] == 0 and p["rate"] == r["rate"]]
+        if same:
+            vals = [v for sd, v in zip(same[0]["seeds"], same[0]["values"]) if sd in r["seeds"]]
+            if vals:
+                ax.plot([r["rate"] * 1.08], [100 * np.mean(vals)], "o", mfc="none", color="C0",
+                        label=f"no additive, same seeds {r['seeds']}")
     ax.set_xscale("log")
+    ax.set_xticks([5, 10, 20, 50])
+    ax.set_xticklabels(["5", "10", "20", "50"])
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("heating rate to 1150 °C (K/min)")
     ax.set_ylabel("discontinuity (%)")
-    ax.set_title("Ni electrode, 3 diameters thick (mean ± std over seeds)")
+    ax.set_title("Ni electrode, 3 diameters (mean ± std over seeds)", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
