@@ -429,6 +429,12 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     final = {}  # original index -> (state, ever keys) of a variant that left the batch
     n_dev = len(jax.devices()) if shard else 1
     batch_sizes = [B]
+
+    def leave(k):
+        """Keep the final state, contact keys and tangent of batch position k (current batch)."""
+        final[active[k]] = (jax.tree_util.tree_map(lambda x: x[k], state_b), ever_keys_of(k, idx_b, aux_b),
+                            None if tan_b is None else jax.tree_util.tree_map(lambda x: x[k], tan_b))
+
     while True:
         if tan_b is None:
             state_b, aux_b, rec = chunk_b(state_b, aux_b, params_b, data_b, idx_b)
@@ -457,11 +463,6 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
             bar.set_postfix(density=f"{np.nanmean(last):.4f}", steps=int(total_steps.sum()))
             frac = min(100, int(100 * np.mean([_progress(rows[b], stops[b], data_list[b]) for b in range(B)])))
             bar.update(max(0, frac - bar.n))
-        def leave(k):
-            """Keep the final state, contact keys and tangent of batch position k."""
-            final[active[k]] = (jax.tree_util.tree_map(lambda x: x[k], state_b), ever_keys_of(k, idx_b, aux_b),
-                                None if tan_b is None else jax.tree_util.tree_map(lambda x: x[k], tan_b))
-
         if done.all():
             for k in range(active.size):
                 leave(k)

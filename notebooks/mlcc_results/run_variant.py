@@ -16,10 +16,9 @@ import time
 import jax
 
 jax.config.update("jax_enable_x64", True)
-import numpy as np  # noqa: E402
 
 from jaxsinter import mlcc  # noqa: E402
-from jaxsinter.discontinuity import discontinuity  # noqa: E402
+from jaxsinter.discontinuity import DiscontinuityTracker, discontinuity  # noqa: E402
 from jaxsinter.engine import StepOptions  # noqa: E402
 from jaxsinter.io_packing import save_packing  # noqa: E402
 from jaxsinter.simulate import StopCondition, simulate_batch  # noqa: E402
@@ -42,15 +41,13 @@ t0 = time.time()
 
 
 def progress(b, rows, st, ever):
-    H = np.asarray(st.H)
-    P = pk.__class__(np.asarray(st.s) @ H.T, pk.radii_m, H, pk.materials, pk.material_names)
-    d = discontinuity(P, "Ni", pixel_size_m=pix).discontinuity
-    print(f"wall {time.time() - t0:6.1f} s  T {rows['temperature_K'][-1] - 273.15:7.1f} C  discontinuity {100 * d:.2f} %",
-          flush=True)
+    print(f"wall {time.time() - t0:6.1f} s  T {rows['temperature_K'][-1] - 273.15:7.1f} C  "
+          f"discontinuity {100 * tracker.series[b]['discontinuity'][-1]:.2f} %", flush=True)
 
 
+tracker = DiscontinuityTracker([pk], chain=progress, pixel_size_m=pix)
 r = simulate_batch([pk], [m.params()], [sc], [mlcc.film_cell(a.cell, sc, m)], StopCondition(),
-                   StepOptions(max_delta_fraction=0.1, chunk_steps=500), on_chunk=progress)[0]
+                   StepOptions(max_delta_fraction=0.1, chunk_steps=500), on_chunk=tracker)[0]
 d = discontinuity(r.final_packing, "Ni", pixel_size_m=pix)
 tag = f"s{a.seed}_r{a.rate:g}_{a.cell}_a{a.additive:g}"
 os.makedirs(a.out, exist_ok=True)
