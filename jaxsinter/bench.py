@@ -27,6 +27,10 @@ def main(argv=None) -> int:
     ap.add_argument("which", choices=["engine", "packing", "sweep", "calibration"])
     ap.add_argument("--json", help="write the results to this JSON file")
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    ap.add_argument("--batch-sizes", default=None, help="sweep: comma-separated batch sizes (default 8,32)")
+    ap.add_argument("--packing", default=None,
+                    help="sweep: saved film (HDF5) instead of generating one (python -m jaxsinter.bench_sweep "
+                         "--save-packing FILE writes one)")
     args = ap.parse_args(argv)
     if args.which == "engine":
         from .bench_engine import run
@@ -36,7 +40,9 @@ def main(argv=None) -> int:
         out = run(sizes=(400, 1000) if args.quick else (4000, 32000))
     elif args.which == "sweep":
         from .bench_sweep import run
-        out = run(batch_sizes=(2, 4) if args.quick else (8, 32), n_particles=230 if args.quick else 2000)
+        sizes = tuple(int(x) for x in args.batch_sizes.split(",")) if args.batch_sizes else (
+            (2, 4) if args.quick else (8, 32))
+        out = run(batch_sizes=sizes, n_particles=230 if args.quick else 2000, packing_path=args.packing)
     else:
         from fitting.bench import run
         out = run(quick=args.quick)

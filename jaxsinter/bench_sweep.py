@@ -74,21 +74,28 @@ def _one(mode: str, B: int, packing_path: str, steps: int) -> dict:
                 vmhwm_mib=_vmhwm_mib())
 
 
-def run(batch_sizes=(8, 32), n_particles: int = 2000, steps: int = 10, timeout_s: float = 3000.0) -> dict:
+def run(batch_sizes=(8, 32), n_particles: int = 2000, steps: int = 10, timeout_s: float = 3000.0,
+        packing_path: str | None = None) -> dict:
     """Throughput and peak memory of batched vs sequential runs (each mode in a subprocess).
 
     Default: a ~2 000-particle film (3 Ni diameters), 60 CG iterations per step, 10 steps.
+    ``packing_path``: use this saved film (HDF5, e.g. from an earlier ``--save-packing``)
+    instead of generating one (generating the ~2 000-particle film takes minutes).
     """
     import tempfile
 
     from . import mlcc
-    from .io_packing import save_packing
+    from .io_packing import load_packing, save_packing
 
     t0 = time.perf_counter()
-    p = mlcc.make_film(seed=0, lateral_size_um=_lateral_for(n_particles))
     tmp = tempfile.TemporaryDirectory()
-    path = os.path.join(tmp.name, "film.h5")
-    save_packing(path, p)
+    if packing_path is not None:
+        p = load_packing(packing_path)
+        path = str(packing_path)
+    else:
+        p = mlcc.make_film(seed=0, lateral_size_um=_lateral_for(n_particles))
+        path = os.path.join(tmp.name, "film.h5")
+        save_packing(path, p)
     out = {"n_particles_requested": n_particles, "n_particles": p.n, "packing_s": time.perf_counter() - t0,
            "steps_per_variant": steps, "results": {}}
     for B in batch_sizes:
@@ -115,8 +122,18 @@ def main(argv=None) -> int:
     ap.add_argument("--batch-sizes", default="8,32")
     ap.add_argument("--n-particles", type=int, default=2000)
     ap.add_argument("--steps", type=int, default=10)
+    ap.add_argument("--packing", default=None, help="saved film (HDF5) to use instead of generating one")
+    ap.add_argument("--save-packing", default=None, help="generate the film, save it here and exit")
     a = ap.parse_args(argv)
-    res = run(tuple(int(x) for x in a.batch_sizes.split(",")), a.n_particles, a.steps)
+    if a.save_packing:
+        from . import mlcc
+        from .io_packing import save_packing
+
+        p = mlcc.make_film(seed=0, lateral_size_um=_lateral_for(a.n_particles))
+        save_packing(a.save_packing, p)
+        print(f"{p.n} particles -> {a.save_packing}")
+        return 0
+    res = run(tuple(int(x) for x in a.batch_sizes.split(",")), a.n_particles, a.steps, packing_path=a.packing)
     print(json.dumps(res, indent=1))
     return 0
 

@@ -33,7 +33,11 @@ Output (HDF5, one file): ``/variants/<name>`` (B,) arrays of every varied name p
 ``/results/hole_offsets`` (B+1,); time series (B, K) NaN-padded under ``/series``
 (``time_s``, ``temperature_K``, ``strain_xx``, ``discontinuity`` after every chunk); ``final_density`` is the film's
 slab density (:func:`jaxsinter.mlcc.film_density`);
-attributes ``config`` (TOML/JSON text) and ``vary`` (JSON).
+attributes ``config`` (TOML/JSON text) and ``vary`` (JSON). ``run_sweep(out_path=...)`` (and
+``jaxsinter sweep``) writes the file while it runs: every chunk of every variant under
+``/runs/<b>`` with a checkpoint, so a killed sweep keeps what it computed and ``resume=True``
+(``--resume``) continues it; the summary layout above is added when the sweep ends
+(:mod:`jaxsinter.sweep_file`).
 """
 from __future__ import annotations
 
@@ -41,6 +45,7 @@ import copy
 import dataclasses
 import itertools
 import json
+import os
 import time
 
 import numpy as np
@@ -219,7 +224,8 @@ class SweepResult:
 
 
 def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: bool = True, shard: bool = True,
-              equalise_seeds: bool = True, track: bool = True, progress: bool = False) -> SweepResult:
+              equalise_seeds: bool = True, track: bool = True, progress: bool = False, out_path=None,
+              resume: bool = False, overwrite: bool = False) -> SweepResult:
     """Build and run the sweep. ``batch=False`` runs the variants one after another (reference).
 
     All variants of equal particle count run in ONE ``simulate_batch`` call (different heating
@@ -227,17 +233,26 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
     Packings of different seeds but the same composition are equalised (``equalise_seeds``)
     by removing the particles farthest from the film mid-plane of the larger ones; variants
     of different composition (e.g. additive) have a different N and form their own batch.
+
+    With ``out_path`` the sweep file is written as it runs (:mod:`jaxsinter.sweep_file`: every
+    chunk of every variant, a checkpoint per variant, results as each batch ends, the summary
+    layout of :func:`write_sweep_h5` at the end); ``resume=True`` continues a killed sweep from
+    that file (finished variants are read back, running ones restart from their checkpoint).
     """
     import jax.numpy as jnp
 
     from .discontinuity import DiscontinuityTracker, discontinuity
-    from .engine import StepOptions
-    from .mlcc import MLCCModel, film_cell, mlcc_schedule, theta_ni_at_end
+    from .engine import State, StepOptions
+    from .mlcc import MLCCModel, film_cell, film_density, mlcc_schedule, theta_ni_at_end
+    from .particles import Packing
     from .simulate import NeighbourGeometry, StopCondition, batch_is_sharded, simulate_batch
+    from .sweep_file import SweepFile
 
     vary = dict(vary or {})
     t0 = time.perf_counter()
     variants = build_variants(cfg, vary, seeds)
+    if out_path is not None and os.path.exists(out_path) and not (resume or overwrite):
+        raise InputError("out", str(out_path), "sweep file exists; pass --resume to continue it or --overwrite")
     cache = {}
     for v in variants:
         key = _packing_key(v.config)
@@ -268,8 +283,9 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
     num = cfg["numerics"]
     opts = StepOptions(max_delta_fraction=float(num["max_delta_fraction"]), chunk_steps=int(num["chunk_steps"]),
                        cg_tol=float(num["cg_tol"]), cg_fixed_iterations=int(num["cg_fixed_iterations"]))
-    stop = StopCondition(max_steps=int(num["max_steps"]))
+    max_steps = int(num["max_steps"])
     pixel = lambda p: float(num["pixel_fraction"]) * float(p.radii_m[p.materials == 0].min())  # noqa: E731
+    theta = [theta_ni_at_end(s, m) for s, m in zip(scheds, models)]
     groups = {}
     for b, p in enumerate(packs):
         groups.setdefault(p.n, []).append(b)
@@ -282,40 +298,106 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
         geometry[n] = NeighbourGeometry.of(sel).with_capacity_for(sel)
     if not batch:
         groups = {("seq", b): [b] for b in range(len(packs))}
+    writer = None
+    if out_path is not None:
+        writer = SweepFile(out_path, cfg, vary, seeds, [v.values for v in variants], [v.seed for v in variants],
+                           packs, resume=resume, overwrite=overwrite)
     results = [None] * len(variants)
     series = [None] * len(variants)
-    for key, idx in groups.items():
-        tr = DiscontinuityTracker([packs[b] for b in idx], pixel_size_m=pixel(packs[idx[0]])) if track else None
-        res = simulate_batch([packs[b] for b in idx], [params[b] for b in idx], [scheds[b] for b in idx],
-                             [cells[b] for b in idx], stop, opts, dtype=jnp.float64,
-                             on_chunk=tr, progress=progress, shard=shard,
-                             neighbour_geometry=geometry[packs[idx[0]].n])
-        for k, b in enumerate(idx):
-            results[b] = res[k]
-            o = res[k].observables
-            ser = dict(time_s=o["time_s"], temperature_K=o["temperature_K"], strain_xx=o["strain_xx"])
-            if tr is not None:
-                a = tr.arrays(k)
-                ser.update(chunk_time_s=a["time_s"], discontinuity=a["discontinuity"])
-            series[b] = ser
-    from .mlcc import film_density
+    summary = [None] * len(variants)  # per variant: RESULT_NAMES, hole areas, final packing
+    try:
+        for key, idx in groups.items():
+            todo = [b for b in idx if writer is None or not writer.is_done(b)]
+            if not todo:
+                continue
+            sel = [packs[b] for b in todo]
+            pix = pixel(packs[todo[0]])
+            checkpoints = {}
+            if writer is not None:
+                for b in todo:
+                    p = packs[b]
+                    d0 = discontinuity(p, "Ni", pixel_size_m=pix).discontinuity
+                    checkpoints[b] = writer.prepare_resume(b, (0.0, d0, p.relative_density))
+            init, ever, stops = None, None, []
+            for b in todo:
+                ck = checkpoints.get(b)
+                stops.append(StopCondition(max_steps=max(1, max_steps - (ck.n_steps if ck else 0))))
+            if any(ck is not None for ck in checkpoints.values()):
+                init, ever = [], []
+                for b in todo:
+                    ck = checkpoints.get(b)
+                    if ck is None:
+                        init.append(State(jnp.asarray(packs[b].fractional_positions()), jnp.asarray(packs[b].cell_m),
+                                          jnp.asarray(0.0), jnp.asarray(0.0)))
+                        ever.append(None)
+                    else:
+                        init.append(State(jnp.asarray(ck.fractional_positions), jnp.asarray(ck.cell_m),
+                                          jnp.asarray(ck.time_s), jnp.asarray(ck.theta)))
+                        ever.append(ck.ever_contact_keys)
+            steps_before = [checkpoints[b].n_steps if checkpoints.get(b) else 0 for b in todo]
+            steps_so_far = list(steps_before)
 
-    disc, holes, nh = [], [], []
-    for b, r in enumerate(results):
-        d = discontinuity(r.final_packing, "Ni", pixel_size_m=pixel(packs[b]))
-        disc.append(d.discontinuity)
-        holes.append(d.hole_areas_m2)
-        nh.append(d.n_holes)
-    out = SweepResult(
-        variants=variants, vary=vary, config=cfg, discontinuity=np.array(disc),
-        final_density=np.array([film_density(r.final_packing) for r in results]),
-        n_holes=np.array(nh), n_opened=np.array([r.observables["n_opened"][-1] for r in results]),
-        n_steps=np.array([r.n_steps for r in results]),
-        theta_ni=np.array([theta_ni_at_end(s, m) for s, m in zip(scheds, models)]),
-        hole_areas_m2=holes, series=series, final_packings=[r.final_packing for r in results],
-        wall_s=time.perf_counter() - t0, n_batches=len(groups),
-        sharded=bool(batch and shard and any(batch_is_sharded(len(ix)) for ix in groups.values())))
-    out._results = results
+            def write(k, rows, st, ever_keys, todo=todo, steps_so_far=steps_so_far):
+                steps_so_far[k] += len(rows["time_s"])
+                srs = tracker.series[k]
+                writer.write_chunk(todo[k], rows, (srs["time_s"][-1], srs["discontinuity"][-1],
+                                                   srs["relative_density"][-1]), st, ever_keys, steps_so_far[k])
+
+            tracker = None
+            if track or writer is not None:
+                tracker = DiscontinuityTracker(sel, pixel_size_m=pix, chain=write if writer is not None else None)
+            res = simulate_batch(sel, [params[b] for b in todo], [scheds[b] for b in todo],
+                                 [cells[b] for b in todo], stops, opts, dtype=jnp.float64,
+                                 on_chunk=tracker, progress=progress, shard=shard,
+                                 neighbour_geometry=geometry[packs[todo[0]].n],
+                                 initial_states=init, initial_ever_keys=ever)
+            for k, b in enumerate(todo):
+                r = res[k]
+                results[b] = r
+                d = discontinuity(r.final_packing, "Ni", pixel_size_m=pixel(packs[b]))
+                summary[b] = dict(discontinuity=d.discontinuity, final_density=film_density(r.final_packing),
+                                  n_holes=d.n_holes, n_opened=r.observables["n_opened"][-1],
+                                  n_steps=r.n_steps + steps_before[k], theta_ni=theta[b],
+                                  hole_areas_m2=d.hole_areas_m2, final_packing=r.final_packing)
+                if writer is not None:
+                    summary[b]["n_opened"] = writer.last_finite(b, "n_opened", r.observables["n_opened"])
+                    # the row of the final state completes the stored series
+                    writer.finish(b, summary[b], d.hole_areas_m2, r.final_packing,
+                                  {name: r.observables[name][-1:] for name in r.observables})
+                    series[b] = writer.series(b)
+                else:
+                    o = r.observables
+                    ser = dict(time_s=o["time_s"], temperature_K=o["temperature_K"], strain_xx=o["strain_xx"])
+                    if tracker is not None:
+                        a = tracker.arrays(k)
+                        ser.update(chunk_time_s=a["time_s"], discontinuity=a["discontinuity"])
+                    series[b] = ser
+        if writer is not None:
+            for b in range(len(variants)):
+                if summary[b] is None:  # finished before a resume
+                    st = writer.result(b)
+                    p = packs[b]
+                    fp = Packing(st["positions_m"], p.radii_m, st["cell_m"], p.materials, p.material_names)
+                    summary[b] = {**{k: st[k] for k in ("discontinuity", "final_density", "n_holes", "n_opened",
+                                                         "n_steps", "theta_ni")},
+                                  "hole_areas_m2": st["hole_areas_m2"], "final_packing": fp}
+                    series[b] = writer.series(b)
+        col = lambda k: np.array([s[k] for s in summary])  # noqa: E731
+        out = SweepResult(
+            variants=variants, vary=vary, config=cfg, discontinuity=col("discontinuity").astype(float),
+            final_density=col("final_density").astype(float), n_holes=col("n_holes"), n_opened=col("n_opened"),
+            n_steps=col("n_steps"), theta_ni=col("theta_ni").astype(float),
+            hole_areas_m2=[np.asarray(s["hole_areas_m2"]) for s in summary], series=series,
+            final_packings=[s["final_packing"] for s in summary],
+            wall_s=time.perf_counter() - t0, n_batches=len(groups),
+            sharded=bool(batch and shard and any(batch_is_sharded(len(ix)) for ix in groups.values())))
+        out._results = results
+        if writer is not None:
+            _write_summary(writer.f, out)
+            writer.mark_complete()
+    finally:
+        if writer is not None:
+            writer.close()
     return out
 
 
@@ -326,43 +408,70 @@ def write_sweep_h5(path, res: SweepResult) -> None:
     with h5py.File(path, "w") as f:
         f.attrs["config"] = json.dumps(res.config)
         f.attrs["vary"] = json.dumps(res.vary)
-        f.attrs["wall_s"] = res.wall_s
-        f.attrs["n_batches"] = res.n_batches
         g = f.create_group("variants")
         for n in res.vary:
             g.create_dataset(n, data=res.values(n))
         g.create_dataset("seed", data=res.values("seed"))
-        r = f.create_group("results")
-        for n in ("discontinuity", "final_density", "n_holes", "n_opened", "n_steps", "theta_ni"):
-            r.create_dataset(n, data=np.asarray(getattr(res, n)))
-        r["discontinuity"].attrs["units"] = "1 (area fraction of the electrode plane not covered by Ni)"
-        r["theta_ni"].attrs["units"] = "m^6/J"
-        r.create_dataset("hole_areas_m2", data=np.concatenate(res.hole_areas_m2) if res.hole_areas_m2 else [])
-        r.create_dataset("hole_offsets", data=np.cumsum([0] + [h.size for h in res.hole_areas_m2]))
-        s = f.create_group("series")
-        for name in ("time_s", "temperature_K", "strain_xx", "chunk_time_s", "discontinuity"):
-            rows = [ser.get(name) for ser in res.series]
-            if any(x is None for x in rows):
-                continue
-            K = max(len(x) for x in rows)
-            arr = np.full((len(rows), K), np.nan)
-            for b, x in enumerate(rows):
-                arr[b, :len(x)] = x
-            s.create_dataset(name, data=arr)
+        _write_summary(f, res)
+
+
+def _write_summary(f, res: SweepResult) -> None:
+    """/results and /series of the summary layout (module docstring) into the open file ``f``."""
+    f.attrs["wall_s"] = res.wall_s
+    f.attrs["n_batches"] = res.n_batches
+    for name in ("results", "series"):
+        if name in f:
+            del f[name]
+    r = f.create_group("results")
+    for n in ("discontinuity", "final_density", "n_holes", "n_opened", "n_steps", "theta_ni"):
+        r.create_dataset(n, data=np.asarray(getattr(res, n)))
+    r["discontinuity"].attrs["units"] = "1 (area fraction of the electrode plane not covered by Ni)"
+    r["theta_ni"].attrs["units"] = "m^6/J"
+    r.create_dataset("hole_areas_m2", data=np.concatenate(res.hole_areas_m2) if res.hole_areas_m2 else [])
+    r.create_dataset("hole_offsets", data=np.cumsum([0] + [h.size for h in res.hole_areas_m2]))
+    s = f.create_group("series")
+    for name in ("time_s", "temperature_K", "strain_xx", "chunk_time_s", "discontinuity"):
+        rows = [ser.get(name) for ser in res.series]
+        if any(x is None for x in rows):
+            continue
+        K = max(len(x) for x in rows)
+        arr = np.full((len(rows), K), np.nan)
+        for b, x in enumerate(rows):
+            arr[b, :len(x)] = x
+        s.create_dataset(name, data=arr)
 
 
 def read_sweep_h5(path) -> dict:
-    """Read a sweep file back into plain arrays: {variants: {...}, results: {...}, series: {...}, vary, config}."""
+    """Read a sweep file back into plain arrays: {variants: {...}, results: {...}, series: {...}, vary, config}.
+
+    A sweep file still being written (or killed) has no summary yet; its finished variants are
+    read from ``/runs`` (``results["done"]`` marks them; the others hold NaN) and
+    ``complete`` is False.
+    """
     import h5py
+
+    from .sweep_file import RESULT_NAMES
 
     with h5py.File(path, "r") as f:
         out = dict(vary=json.loads(f.attrs["vary"]), config=json.loads(f.attrs["config"]),
                    variants={k: f["variants"][k][()] for k in f["variants"]},
-                   results={k: f["results"][k][()] for k in f["results"]},
-                   series={k: f["series"][k][()] for k in f["series"]})
-    off = out["results"]["hole_offsets"]
-    ha = out["results"]["hole_areas_m2"]
-    out["holes"] = [ha[off[b]:off[b + 1]] for b in range(len(off) - 1)]
+                   complete=bool(f.attrs.get("complete", True)))
+        if "results" in f:
+            out["results"] = {k: f["results"][k][()] for k in f["results"]}
+            out["series"] = {k: f["series"][k][()] for k in f["series"]}
+            off = out["results"]["hole_offsets"]
+            ha = out["results"]["hole_areas_m2"]
+            out["holes"] = [ha[off[b]:off[b + 1]] for b in range(len(off) - 1)]
+            out["results"]["done"] = np.ones(len(off) - 1, bool)
+            return out
+        B = len(f["variants"]["seed"])
+        runs = [f["runs"][str(b)] for b in range(B)]
+        done = np.array([bool(r.attrs["done"]) for r in runs])
+        out["results"] = {k: np.array([float(r.attrs[k]) if d else np.nan for r, d in zip(runs, done)])
+                          for k in RESULT_NAMES}
+        out["results"]["done"] = done
+        out["holes"] = [r["hole_areas_m2"][()] if d else np.zeros(0) for r, d in zip(runs, done)]
+        out["series"] = {}
     return out
 
 
@@ -371,7 +480,8 @@ def merge_sweeps(datas) -> dict:
 
     The merged ``vary`` is the union of the varied names; a sweep that did not vary a name
     gets the value of its own base configuration (``packing`` / ``schedule`` / ``model``
-    section) for every variant, so runs made in several calls form one figure.
+    section) for every variant, so runs made in several calls form one figure. Variants not
+    finished in a partial (still running or killed) file are left out.
     """
     datas = list(datas)
     if not datas:
@@ -382,10 +492,11 @@ def merge_sweeps(datas) -> dict:
     variants = {n: [] for n in names + ["seed"]}
     results, holes = {}, []
     for d in datas:
-        B = len(d["results"]["discontinuity"])
+        done = np.asarray(d["results"].get("done", np.ones(len(d["results"]["discontinuity"]), bool)), bool)
+        B = int(done.sum())
         for n in names + ["seed"]:
             if n in d["variants"]:
-                variants[n].append(np.asarray(d["variants"][n], float))
+                variants[n].append(np.asarray(d["variants"][n], float)[done])
             else:
                 sec = _section_of(n, d["config"])
                 v = d["config"][sec].get(n)
@@ -393,8 +504,8 @@ def merge_sweeps(datas) -> dict:
                     raise InputError(f"merge: {n}", v, "not varied and not a number in the base config")
                 variants[n].append(np.full(B, float(v)))
         for k in ("discontinuity", "final_density", "n_holes", "n_opened", "n_steps", "theta_ni"):
-            results.setdefault(k, []).append(np.asarray(d["results"][k]))
-        holes += list(d["holes"])
+            results.setdefault(k, []).append(np.asarray(d["results"][k])[done])
+        holes += [h for h, ok in zip(d["holes"], done) if ok]
     return dict(vary={n: sorted(set(np.concatenate(variants[n]).tolist())) for n in names},
                 config=datas[0]["config"], variants={n: np.concatenate(v) for n, v in variants.items()},
                 results={k: np.concatenate(v) for k, v in results.items()}, holes=holes, series={})
@@ -427,6 +538,7 @@ def plot_sweep(data, path, x="heating_rate", group=None):
         values = data.discontinuity
         names = list(data.vary)
     else:
+        data = merge_sweeps([data])  # leaves out the unfinished variants of a partial file
         variants = data["variants"]
         values = data["results"]["discontinuity"]
         names = list(data["vary"])

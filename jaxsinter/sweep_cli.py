@@ -1,7 +1,8 @@
 """``jaxsinter sweep CONFIG.toml --vary heating_rate=5,10,20,50 --vary bt_additive=0,0.1 --seeds 3 --out SWEEP.h5``.
 
 Runs :func:`jaxsinter.sweep.run_sweep` (all variants of equal particle count in one
-batched ``simulate_batch`` call), writes the HDF5 file and, with ``--plot PNG``, the
+batched ``simulate_batch`` call), writing the HDF5 file as it runs (every chunk of every
+variant; ``--resume`` continues a killed sweep, :mod:`jaxsinter.sweep_file`) and, with ``--plot PNG``, the
 discontinuity-against-heating-rate figure (mean +- std over seeds). Prints one line per
 variant group (mean +- std of the discontinuity). Exit status 0 on success, 2 on bad input.
 """
@@ -23,6 +24,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--plot", default=None, help="write the discontinuity figure to this PNG")
     ap.add_argument("--sequential", action="store_true", help="run variants one after another (reference)")
     ap.add_argument("--no-shard", action="store_true", help="do not shard the variant axis over devices")
+    ap.add_argument("--resume", action="store_true",
+                    help="continue a killed sweep from --out (finished variants are kept, running ones restart "
+                         "from their last chunk)")
+    ap.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     ap.add_argument("--progress", action="store_true")
     return ap
 
@@ -38,8 +43,8 @@ def main(argv=None) -> int:
         cfg = sweep.load_config(args.config)
         vary = sweep.parse_vary(args.vary)
         res = sweep.run_sweep(cfg, vary, args.seeds, batch=not args.sequential, shard=not args.no_shard,
-                              progress=args.progress)
-        sweep.write_sweep_h5(args.out, res)
+                              progress=args.progress, out_path=args.out, resume=args.resume,
+                              overwrite=args.overwrite)
         if args.plot:
             x = "heating_rate" if "heating_rate" in vary else (list(vary)[0] if vary else None)
             if x is not None:

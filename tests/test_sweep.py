@@ -118,3 +118,106 @@ def test_merge_sweeps_fills_unvaried_names_from_the_base_config():
     assert list(m2["variants"]["heating_rate"]) == [5.0, 10.0]  # the default config's rate
     with pytest.raises(InputError):
         sweep.merge_sweeps([])
+
+
+# A 107-particle film, 3 chunks of 10 steps per variant (fast).
+SMALL_CFG = {"packing": {"lateral_size_um": 3.5}, "schedule": {"T_start_C": 1000.0, "T_end_C": 1150.0},
+             "numerics": {"chunk_steps": 10, "cg_tol": 1e-10, "max_steps": 30}}
+
+
+class _Killed(Exception):
+    pass
+
+
+@pytest.mark.parametrize("batch", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["sequential", "batched"])
+def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
+    import jax
+
+    from jaxsinter.sweep_file import SweepFile
+
+    jax.config.update("jax_enable_x64", True)
+    cfg = sweep.load_config(SMALL_CFG)
+    vary = {"heating_rate": [20.0, 50.0]}
+    full = sweep.run_sweep(cfg, vary, batch=batch, shard=False, out_path=tmp_path / "full.h5")
+    back = sweep.read_sweep_h5(tmp_path / "full.h5")
+    assert back["complete"] and np.array_equal(back["results"]["discontinuity"], full.discontinuity)
+    assert len(full.series[1]["time_s"]) == 31  # 30 steps + the final state
+
+    # "kill" the sweep after the second chunk of variant 1: run one after another, variant 0
+    # has finished by then; batched, both variants have run two of their three chunks
+    real = SweepFile.write_chunk
+    calls = []
+
+    def dying(self, b, *args, **kw):
+        real(self, b, *args, **kw)
+        calls.append(b)
+        if calls.count(1) == 2:
+            raise _Killed
+
+    path = tmp_path / "killed.h5"
+    monkeypatch.setattr(SweepFile, "write_chunk", dying)
+    with pytest.raises(_Killed):
+        sweep.run_sweep(cfg, vary, batch=batch, shard=False, out_path=path)
+    monkeypatch.undo()
+    part = sweep.read_sweep_h5(path)
+    assert not part["complete"] and list(part["results"]["done"]) == [not batch, False]
+    assert np.isnan(part["results"]["discontinuity"][1])
+    if not batch:
+        assert part["results"]["discontinuity"][0] == full.discontinuity[0]
+        merged = sweep.merge_sweeps([part])  # a partial file plots its finished variants
+        assert list(merged["variants"]["heating_rate"]) == [20.0]
+
+    with pytest.raises(InputError, match="--resume"):
+        sweep.run_sweep(cfg, vary, batch=batch, out_path=path)
+    other = sweep.load_config({**SMALL_CFG, "numerics": {**SMALL_CFG["numerics"], "cg_tol": 1e-8}})
+    with pytest.raises(InputError, match="resume: config"):
+        sweep.run_sweep(other, vary, batch=batch, out_path=path, resume=True)
+
+    calls.clear()
+
+    def counting(self, b, *args, **kw):
+        calls.append(b)
+        real(self, b, *args, **kw)
+
+    monkeypatch.setattr(SweepFile, "write_chunk", counting)
+    res = sweep.run_sweep(cfg, vary, batch=batch, shard=False, out_path=path, resume=True)
+    monkeypatch.undo()
+    # a finished variant is not run again; a running one runs only its third chunk
+    assert calls == ([0, 1] if batch else [1]), calls
+    assert list(res.n_steps) == list(full.n_steps) == [30, 30]
+    for v in (0, 1):
+        a, b = res.series[v], full.series[v]
+        assert len(a["time_s"]) == len(b["time_s"]) and np.all(np.diff(a["time_s"]) > 0)
+        # the rows before the kill are kept as computed; the resumed chunk restarts the CG warm
+        # start from zero, so it agrees to the solver tolerance (cg_tol 1e-10), not
+        # necessarily bitwise (measured: identical, the warm start rarely beats x = 0 here)
+        np.testing.assert_array_equal(a["time_s"][:20], b["time_s"][:20])
+        for k in ("time_s", "strain_xx", "temperature_K"):
+            np.testing.assert_allclose(a[k], b[k], rtol=1e-8, atol=1e-12)
+        np.testing.assert_allclose(res.final_packings[v].positions_m, full.final_packings[v].positions_m,
+                                   rtol=0, atol=1e-8 * float(full.final_packings[v].radii_m.min()))
+    np.testing.assert_allclose(res.discontinuity, full.discontinuity, rtol=0, atol=1e-6)
+    done = sweep.read_sweep_h5(path)
+    assert done["complete"] and np.array_equal(done["results"]["n_steps"], [30, 30])
+
+
+def test_sweep_command_line_writes_plots_and_resumes(tmp_path, capsys):
+    from jaxsinter.sweep_cli import main
+
+    cfg = tmp_path / "film.toml"
+    cfg.write_text('[packing]\nlateral_size_um = 3.5\n[schedule]\nT_start_C = 1000.0\n'
+                   '[numerics]\nchunk_steps = 5\nmax_steps = 10\n')
+    out, png = tmp_path / "s.h5", tmp_path / "s.png"
+    args = [str(cfg), "--vary", "heating_rate=20,50", "--out", str(out), "--plot", str(png)]
+    assert main(args) == 0
+    first = capsys.readouterr().out
+    assert "heating_rate=20: discontinuity" in first and png.stat().st_size > 0
+    data = sweep.read_sweep_h5(out)
+    assert data["complete"] and list(data["results"]["n_steps"]) == [10, 10]
+    assert main(args) == 2  # an existing file is neither overwritten nor silently resumed
+    assert "--resume" in capsys.readouterr().err
+    assert main(args + ["--resume"]) == 0  # everything finished: read back, nothing run
+    again = capsys.readouterr().out
+    assert again.splitlines()[:2] == first.splitlines()[:2]
+    np.testing.assert_array_equal(sweep.read_sweep_h5(out)["results"]["discontinuity"],
+                                  data["results"]["discontinuity"])
