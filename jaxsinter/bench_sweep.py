@@ -4,7 +4,10 @@ Each measurement runs in its own subprocess (so that the peak resident memory, V
 from /proc/self/status, belongs to that mode alone). Every variant runs exactly
 ``steps`` steps (``StopCondition(max_steps=steps)`` with ``chunk_steps=steps``), after a
 warm-up call that compiles; the variants differ in heating rate so their schedules differ.
-Throughput = B * steps / wall time of the timed call(s).
+Throughput = B * steps / wall time of the timed call(s), including each call's host set-up
+(neighbour-list allocation, padding: a sequential sweep pays it once per variant); the marginal
+throughput (``marginal_steps_per_s``, ``marginal_ratio``) is that of the steps alone, from the
+same call(s) repeated for three times the steps.
 
 ``run(batch_sizes=(8, 32), n_particles=...)`` returns a dict with, per B: batched and
 sequential seconds, steps/s, the ratio batched/sequential, and VmHWM (MiB) of each mode.
@@ -54,10 +57,10 @@ def _one(mode: str, B: int, packing_path: str, steps: int) -> dict:
     stop = StopCondition(max_steps=steps)
     cells = [mlcc.film_cell("bt", s) for s in scheds]
 
-    def batched():
+    def batched(stop):
         return simulate_batch([p] * B, [pr] * B, scheds, cells, stop, opts)
 
-    def sequential():
+    def sequential(stop):
         return [simulate_batch([p], [pr], [s], c, stop, opts)[0] for s, c in zip(scheds, cells)]
 
     fn = batched if mode == "batched" else sequential
@@ -67,11 +70,17 @@ def _one(mode: str, B: int, packing_path: str, steps: int) -> dict:
     else:
         simulate_batch([p], [pr], [scheds[0]], cells[0], StopCondition(max_steps=steps), opts)
     t0 = time.perf_counter()
-    res = fn()
+    res = fn(stop)
     wall = time.perf_counter() - t0
     n_steps = int(sum(r.n_steps for r in res))
+    # the same call for three times the steps: the difference is the cost of the steps alone,
+    # without each call's host set-up (neighbour lists, padding), which a sequential sweep pays B times
+    t0 = time.perf_counter()
+    res3 = fn(StopCondition(max_steps=3 * steps))
+    wall3 = time.perf_counter() - t0
+    n3 = int(sum(r.n_steps for r in res3))
     return dict(mode=mode, B=B, n_particles=p.n, wall_s=wall, steps=n_steps, steps_per_s=n_steps / wall,
-                vmhwm_mib=_vmhwm_mib())
+                wall_3x_s=wall3, marginal_steps_per_s=(n3 - n_steps) / (wall3 - wall), vmhwm_mib=_vmhwm_mib())
 
 
 def run(batch_sizes=(8, 32), n_particles: int = 2000, steps: int = 10, timeout_s: float = 3000.0,
@@ -111,6 +120,7 @@ def run(batch_sizes=(8, 32), n_particles: int = 2000, steps: int = 10, timeout_s
                 raise RuntimeError(f"bench subprocess failed ({mode}, B={B}): {cp.stderr[-2000:]}")
             row[mode] = json.loads(line[-1][4:])
         row["throughput_ratio"] = row["batched"]["steps_per_s"] / row["sequential"]["steps_per_s"]
+        row["marginal_ratio"] = row["batched"]["marginal_steps_per_s"] / row["sequential"]["marginal_steps_per_s"]
         out["results"][int(B)] = row
     return out
 
