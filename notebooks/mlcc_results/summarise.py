@@ -23,12 +23,20 @@ def table(runs):
         groups.setdefault((r["cell"], r["rate"], r["additive"]), []).append(r)
     rows = []
     for (cell, rate, add), rs in sorted(groups.items()):
+        rs = sorted(rs, key=lambda r: r["seed"])  # values[k] belongs to seeds[k]
         d = np.array([r["discontinuity"] for r in rs])
         g = np.array([r["green"] for r in rs])
-        rows.append(dict(cell=cell, rate=rate, additive=add, seeds=sorted(r["seed"] for r in rs), n=len(rs),
+        rows.append(dict(cell=cell, rate=rate, additive=add, seeds=[r["seed"] for r in rs], n=len(rs),
                          mean=float(d.mean()), std=float(d.std(ddof=1)) if d.size > 1 else 0.0,
                          green_mean=float(g.mean()), values=d.tolist()))
     return rows
+
+
+def restrict(row, seeds):
+    """The row recomputed over the given seeds only."""
+    vals = np.array([v for sd, v in zip(row["seeds"], row["values"]) if sd in seeds])
+    return dict(row, seeds=list(seeds), n=int(vals.size), values=vals.tolist(), mean=float(vals.mean()),
+                std=float(vals.std(ddof=1)) if vals.size > 1 else 0.0)
 
 
 def figure(rows, path):
@@ -42,6 +50,9 @@ def figure(rows, path):
     for cell, add, mk in (("bt", 0.0, "o-"), ("bt", 0.1, "s--"), ("free", 0.0, "^:")):
         rr = sorted([r for r in rows if r["cell"] == cell and r["additive"] == add], key=lambda r: r["rate"])
         if rr:
+            # one curve = one set of seeds: those run at every rate of the curve
+            common = sorted(set.intersection(*[set(r["seeds"]) for r in rr]))
+            rr = [restrict(r, common) for r in rr]
             label = {"bt": "constrained (BT shrinkage)", "free": "free film"}[cell] + (f", {add:g} BT additive" if add else "")
             ax.errorbar([r["rate"] for r in rr], [100 * r["mean"] for r in rr], yerr=[100 * r["std"] for r in rr],
                         fmt=mk, capsize=3, label=f"{label} (n={rr[0]['n']})")
