@@ -288,7 +288,8 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
         directions (k,); derivatives of every observable are returned in ``RunResult.tangents``.
       skin_fraction: neighbour-list skin as a fraction of the mean radius.
       on_chunk: callback(variant_index, new_rows: dict, state: State, ever_keys) after each chunk.
-      initial_states / initial_ever_keys: resume from a checkpoint.
+      initial_states / initial_ever_keys: resume from a checkpoint (per variant; a None entry
+        starts that variant from its packing).
       shard: when several devices are visible and B is a multiple of their count, the
         variant axis is sharded across them (``jax.sharding.NamedSharding`` on a 1-D mesh);
         results are identical to an unsharded run.
@@ -343,7 +344,7 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
 
     states, lists = [], []
     for b, p in enumerate(packings):
-        st = initial_states[b] if initial_states is not None else State(
+        st = initial_states[b] if initial_states is not None and initial_states[b] is not None else State(
             jnp.asarray(p.fractional_positions(), dtype), jnp.asarray(p.cell_m, dtype),
             jnp.asarray(0.0, dtype), jnp.asarray(0.0, dtype))
         states.append(st)

@@ -45,12 +45,12 @@ import copy
 import dataclasses
 import itertools
 import json
-import os
 import time
 
 import numpy as np
 
 from .errors import InputError
+from .sweep_file import RESULT_NAMES, SweepFile, check_target
 
 DEFAULT_CONFIG = {
     "packing": dict(seed=0, ni_thickness=3.0, bt_additive=0.0, lateral_size_um=5.0, relative_density=0.6,
@@ -246,13 +246,12 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
     from .mlcc import MLCCModel, film_cell, film_density, mlcc_schedule, theta_ni_at_end
     from .particles import Packing
     from .simulate import NeighbourGeometry, StopCondition, batch_is_sharded, simulate_batch
-    from .sweep_file import SweepFile
 
     vary = dict(vary or {})
     t0 = time.perf_counter()
     variants = build_variants(cfg, vary, seeds)
-    if out_path is not None and os.path.exists(out_path) and not (resume or overwrite):
-        raise InputError("out", str(out_path), "sweep file exists; pass --resume to continue it or --overwrite")
+    if out_path is not None:
+        check_target(out_path, resume, overwrite)  # before any packing is generated
     cache = {}
     for v in variants:
         key = _packing_key(v.config)
@@ -312,30 +311,7 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
                 continue
             sel = [packs[b] for b in todo]
             pix = pixel(packs[todo[0]])
-            checkpoints = {}
-            if writer is not None:
-                for b in todo:
-                    p = packs[b]
-                    d0 = discontinuity(p, "Ni", pixel_size_m=pix).discontinuity
-                    checkpoints[b] = writer.prepare_resume(b, (0.0, d0, p.relative_density))
-            init, ever, stops = None, None, []
-            for b in todo:
-                ck = checkpoints.get(b)
-                stops.append(StopCondition(max_steps=max(1, max_steps - (ck.n_steps if ck else 0))))
-            if any(ck is not None for ck in checkpoints.values()):
-                init, ever = [], []
-                for b in todo:
-                    ck = checkpoints.get(b)
-                    if ck is None:
-                        init.append(State(jnp.asarray(packs[b].fractional_positions()), jnp.asarray(packs[b].cell_m),
-                                          jnp.asarray(0.0), jnp.asarray(0.0)))
-                        ever.append(None)
-                    else:
-                        init.append(State(jnp.asarray(ck.fractional_positions), jnp.asarray(ck.cell_m),
-                                          jnp.asarray(ck.time_s), jnp.asarray(ck.theta)))
-                        ever.append(ck.ever_contact_keys)
-            steps_before = [checkpoints[b].n_steps if checkpoints.get(b) else 0 for b in todo]
-            steps_so_far = list(steps_before)
+            steps_so_far = [0] * len(todo)
 
             def write(k, rows, st, ever_keys, todo=todo, steps_so_far=steps_so_far):
                 steps_so_far[k] += len(rows["time_s"])
@@ -345,7 +321,22 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
 
             tracker = None
             if track or writer is not None:
+                # its first row is the green state of each packing
                 tracker = DiscontinuityTracker(sel, pixel_size_m=pix, chain=write if writer is not None else None)
+            checkpoints = [None] * len(todo)
+            if writer is not None:
+                checkpoints = [writer.prepare_resume(b, tuple(tracker.series[k][n][0] for n in
+                                                              ("time_s", "discontinuity", "relative_density")))
+                               for k, b in enumerate(todo)]
+            steps_before = [ck.n_steps if ck else 0 for ck in checkpoints]
+            steps_so_far[:] = steps_before
+            stops = [StopCondition(max_steps=max(1, max_steps - n)) for n in steps_before]
+            init = ever = None
+            if any(ck is not None for ck in checkpoints):
+                init = [None if ck is None else State(jnp.asarray(ck.fractional_positions), jnp.asarray(ck.cell_m),
+                                                      jnp.asarray(ck.time_s), jnp.asarray(ck.theta))
+                        for ck in checkpoints]
+                ever = [None if ck is None else ck.ever_contact_keys for ck in checkpoints]
             res = simulate_batch(sel, [params[b] for b in todo], [scheds[b] for b in todo],
                                  [cells[b] for b in todo], stops, opts, dtype=jnp.float64,
                                  on_chunk=tracker, progress=progress, shard=shard,
@@ -378,8 +369,7 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
                     st = writer.result(b)
                     p = packs[b]
                     fp = Packing(st["positions_m"], p.radii_m, st["cell_m"], p.materials, p.material_names)
-                    summary[b] = {**{k: st[k] for k in ("discontinuity", "final_density", "n_holes", "n_opened",
-                                                         "n_steps", "theta_ni")},
+                    summary[b] = {**{k: st[k] for k in RESULT_NAMES},
                                   "hole_areas_m2": st["hole_areas_m2"], "final_packing": fp}
                     series[b] = writer.series(b)
         col = lambda k: np.array([s[k] for s in summary])  # noqa: E731
@@ -423,7 +413,7 @@ def _write_summary(f, res: SweepResult) -> None:
         if name in f:
             del f[name]
     r = f.create_group("results")
-    for n in ("discontinuity", "final_density", "n_holes", "n_opened", "n_steps", "theta_ni"):
+    for n in RESULT_NAMES:
         r.create_dataset(n, data=np.asarray(getattr(res, n)))
     r["discontinuity"].attrs["units"] = "1 (area fraction of the electrode plane not covered by Ni)"
     r["theta_ni"].attrs["units"] = "m^6/J"
@@ -449,8 +439,6 @@ def read_sweep_h5(path) -> dict:
     ``complete`` is False.
     """
     import h5py
-
-    from .sweep_file import RESULT_NAMES
 
     with h5py.File(path, "r") as f:
         out = dict(vary=json.loads(f.attrs["vary"]), config=json.loads(f.attrs["config"]),
@@ -503,7 +491,7 @@ def merge_sweeps(datas) -> dict:
                 if not isinstance(v, (int, float)):
                     raise InputError(f"merge: {n}", v, "not varied and not a number in the base config")
                 variants[n].append(np.full(B, float(v)))
-        for k in ("discontinuity", "final_density", "n_holes", "n_opened", "n_steps", "theta_ni"):
+        for k in RESULT_NAMES:
             results.setdefault(k, []).append(np.asarray(d["results"][k])[done])
         holes += [h for h, ok in zip(d["holes"], done) if ok]
     return dict(vary={n: sorted(set(np.concatenate(variants[n]).tolist())) for n in names},

@@ -58,6 +58,13 @@ class Checkpoint:
     ever_contact_keys: np.ndarray
     n_steps: int
     n_rows: int
+    n_chunk_rows: int
+
+
+def check_target(path, resume: bool, overwrite: bool) -> None:
+    """An existing sweep file is continued (``resume``) or replaced (``overwrite``), never silently."""
+    if Path(path).exists() and not (resume or overwrite):
+        raise InputError("out", str(path), "sweep file exists; pass --resume to continue it or --overwrite")
 
 
 def _append(group, name, values):
@@ -96,8 +103,7 @@ class SweepFile:
         ident = dict(config=json.dumps(config, sort_keys=True), vary=json.dumps(vary), seeds=int(seeds),
                      n_variants=len(packings))
         self.digests = [packing_digest(p) for p in packings]
-        if self.path.exists() and not (resume or overwrite):
-            raise InputError("out", str(self.path), "sweep file exists; pass --resume to continue it or --overwrite")
+        check_target(self.path, resume, overwrite)
         if resume and self.path.exists():
             self.f = h5py.File(self.path, "r+")
             if self.f.attrs.get("format") != FORMAT:
@@ -142,7 +148,7 @@ class SweepFile:
         c = r["checkpoint"]
         return Checkpoint(c["fractional_positions"][()], c["cell_m"][()], float(c["time_s"][()]),
                           float(c["theta"][()]), c["ever_contact_keys"][()].astype(np.int64),
-                          int(c.attrs["n_steps"]), int(c.attrs["n_rows"]))
+                          int(c.attrs["n_steps"]), int(c.attrs["n_rows"]), int(c.attrs["n_chunk_rows"]))
 
     def prepare_resume(self, b: int, green: tuple[float, float, float]) -> Checkpoint | None:
         """Drop rows written after the last checkpoint; start the chunk series with ``green``
@@ -159,7 +165,7 @@ class SweepFile:
         else:
             if "observables" in r:
                 _truncate(r["observables"], ck.n_rows)
-            _truncate(r["chunks"], int(r["checkpoint"].attrs["n_chunk_rows"]))
+            _truncate(r["chunks"], ck.n_chunk_rows)
         self.f.flush()
         return ck
 
