@@ -53,7 +53,7 @@ def _one(mode: str, B: int, packing_path: str, steps: int) -> dict:
     rates = np.linspace(5.0, 50.0, B)
     scheds = [mlcc.mlcc_schedule(r, 1150.0, 1000.0) for r in rates]
     # a fixed number of CG iterations: batched and sequential runs do exactly the same work
-    opts = StepOptions(chunk_steps=steps, cg_fixed_iterations=60)
+    opts = StepOptions(chunk_steps=steps, cg_fixed_iterations=60, neck_bending=True)
     stop = StopCondition(max_steps=steps)
     cells = [mlcc.film_cell("bt", s) for s in scheds]
 

@@ -28,6 +28,7 @@ Example (every table and key; unknown keys are errors)::
 
     [numerics]
     rotations = true
+    neck_bending = false            # neck bending/twisting moments (needs rotations; engine.StepOptions)
     max_delta_fraction = 0.03
     cg_tol = 1e-8
     chunk_steps = 200
@@ -54,7 +55,7 @@ _TABLES = {
     "schedule": {"T_start_K", "segments"},
     "cell": {"mode", "normal"},
     "stop": {"density", "time_s", "max_steps"},
-    "numerics": {"rotations", "max_delta_fraction", "cg_tol", "chunk_steps", "frame_every_chunks",
+    "numerics": {"rotations", "neck_bending", "max_delta_fraction", "cg_tol", "chunk_steps", "frame_every_chunks",
                  "delta_floor_fraction", "regularisation"},
 }
 _MATERIAL_KEYS = {"preset", "name", "gamma_s_J_m2", "delta_D0b_m3_s", "Q_b_kJ_mol", "psi_deg", "omega_m3",
@@ -175,12 +176,15 @@ def parse_run_config(text: str, folder: Path = Path(".")) -> RunConfig:
     defaults = StepOptions()
     options = StepOptions(
         rotations=bool(num.get("rotations", defaults.rotations)),
+        neck_bending=bool(num.get("neck_bending", defaults.neck_bending)),
         max_delta_fraction=float(num.get("max_delta_fraction", defaults.max_delta_fraction)),
         delta_floor_fraction=float(num.get("delta_floor_fraction", defaults.delta_floor_fraction)),
         cg_tol=float(num.get("cg_tol", defaults.cg_tol)),
         regularisation=float(num.get("regularisation", defaults.regularisation)),
         chunk_steps=int(num.get("chunk_steps", defaults.chunk_steps)),
     )
+    if options.neck_bending and not options.rotations:
+        raise InputError("numerics.neck_bending", True, "neck moments act on the spins: needs numerics.rotations = true")
     if not 0 < options.max_delta_fraction <= 0.2:
         raise InputError("numerics.max_delta_fraction", options.max_delta_fraction, "must be in (0, 0.2]")
     return RunConfig(packing, params, schedule, cell, stop, options, int(num.get("frame_every_chunks", 5)), raw)

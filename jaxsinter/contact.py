@@ -7,6 +7,16 @@ Two spheres of radii R_i, R_j at centre distance d, indentation delta = R_i + R_
        - pi gamma_s [ 8 R* (1 - cos(psi/2)) + a sin(psi/2) ]          (normal, compressive > 0)
   T  = - eta pi a^2 R*^2 / (2 Delta_b) * du/dt                        (tangential)
 
+Optional neck moments (not in Parhami-McMeeking; ``StepOptions.neck_bending``), from the same
+thin-neck analysis applied to a relative rotation rate omega = omega_j - omega_i of the grains:
+
+  M_bend  = - pi a^6 / (96 Delta_b) * omega_t    (bending: a normal approach rate omega_t x
+            across the neck; grain-boundary diffusion with laplacian(sigma) = (approach rate) /
+            Delta_b and sigma = 0 at r = a gives sigma = omega r cos(theta) (r^2 - a^2) / (8 Delta_b),
+            whose moment is the above; the same steps with a uniform rate give pi a^4 / (8 Delta_b))
+  M_twist = - (c_t a^2 / 2) * omega_n            (twisting: the tangential traction c_t / (pi a^2)
+            per unit slip rate of the PM shear term, integrated over the slip omega_n r)
+
 All functions here are small, pure and elementwise over contacts, so they lift over
 neighbour pairs with plain broadcasting. Inactive or padded pairs must be masked
 *before* any sqrt (double-where), which :func:`neck_radius` does.
@@ -41,6 +51,18 @@ def normal_viscosity(a_sq, delta_b):
 def tangential_viscosity(a_sq, R_star, eta, delta_b):
     """Tangential damping coefficient c_t = eta pi a^2 R*^2 / (2 Delta_b) (N s / m)."""
     return eta * jnp.pi * a_sq * R_star**2 / (2.0 * delta_b)
+
+
+def bending_viscosity(a_sq, delta_b):
+    """Neck bending coefficient c_r = pi a^6 / (96 Delta_b) (N m s), moment per unit relative
+    rotation rate about an axis in the neck plane (module docstring)."""
+    return jnp.pi * a_sq**3 / (96.0 * delta_b)
+
+
+def twisting_viscosity(c_t, a_sq):
+    """Neck twisting coefficient c_w = c_t a^2 / 2 (N m s), moment per unit relative rotation rate
+    about the contact normal, from the tangential coefficient c_t (N s / m) spread over the neck."""
+    return 0.5 * c_t * a_sq
 
 
 def sintering_force(a, R_star, gamma_s, psi):

@@ -6,8 +6,9 @@ Theta = int Delta_b^(00)(T(t)) dt (pair (0, 0) of the materials is the reference
 mechanism), then explicit Euler advances positions and cell by d Theta. The step is the
 largest that satisfies all of
 
-* geometry: every listed pair's indentation changes by at most
-  ``max_delta_fraction * max(|delta|, delta_floor_fraction * R*)``, and no particle moves
+* geometry: every contact's indentation, and every approaching non-contact's gap, changes by
+  at most ``max_delta_fraction * max(|delta|, delta_floor_fraction * R*)`` (a receding
+  non-contact cannot form a contact within an explicit step, so it sets no limit), and no particle moves
   (non-affinely) more than a tenth of the neighbour-list skin;
 * Arrhenius: ln Delta_ref changes by at most ``max_dln_delta`` (Simpson quadrature of
   d Theta stays exact to ~1e-6) and ln(Delta_c / Delta_ref) of any other material pair
@@ -41,6 +42,7 @@ class StepOptions(NamedTuple):
     """Static numerical options (hashable; a change recompiles)."""
 
     rotations: bool = True
+    neck_bending: bool = False  # neck bending / twisting moments (contact.py); needs rotations
     max_delta_fraction: float = 0.05
     delta_floor_fraction: float = 0.01
     cg_tol: float = 1e-6
@@ -168,7 +170,8 @@ def make_step(opts: StepOptions):
         def pair_coeff(mi, mj):
             return pp.gamma_s[mi, mj], pp.psi[mi, mj], pp.eta[mi, mj], ratio[mi, mj]
 
-        c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff)
+        bending = opts.rotations and opts.neck_bending
+        c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff, bending)
         L_ref = jnp.cbrt(volume)
         n_active = jnp.sum(c.active)
         eps = rp.regularisation(c, N, opts.regularisation)
@@ -178,18 +181,18 @@ def make_step(opts: StepOptions):
         rate_now = jax.vmap(lambda col: jnp.interp(state.t, data.strain_rate_t, col), in_axes=1)(data.strain_rate)
         e_fixed = rate_now * (1.0 - data.free_mask) * L_ref / D_ref
         u_fixed = rp.Unknowns(jnp.zeros((3, N), dtype), jnp.zeros((3, N if opts.rotations else 0), dtype), e_fixed)
-        full = rp.make_matvec(c, N, L_ref, eps, ones, opts.rotations)
+        full = rp.make_matvec(c, N, L_ref, eps, ones, opts.rotations, bending)
         k_fixed = full(u_fixed)
         b = rp.Unknowns(b.w - k_fixed.w, b.spin - k_fixed.spin, (b.e - k_fixed.e) * data.free_mask)
         u_free, info = rp.solve_rates(c, b, aux.u, N, L_ref, eps, data.free_mask, opts.rotations,
-                                      opts.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations)
+                                      opts.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations, bending)
         u = rp.Unknowns(u_free.w, u_free.spin, u_free.e * data.free_mask + e_fixed)
 
         # step length from geometry, in Theta
         g = rp.contact_velocity(u, c, L_ref, opts.rotations)
         ddelta = -jnp.sum(g * c.n, axis=0)
         allowed = opts.max_delta_fraction * jnp.maximum(jnp.abs(c.delta), opts.delta_floor_fraction * c.R_star)
-        rate = jnp.where(c.valid, jnp.abs(ddelta), 0.0)
+        rate = jnp.where(c.valid & (c.active | (ddelta > 0)), jnp.abs(ddelta), 0.0)
         safe_rate = jnp.where(rate > 0, rate, 1.0)
         dtheta_geo = jnp.min(jnp.where(rate > 0, allowed / safe_rate, jnp.inf))
         # no particle moves (non-affinely) more than a tenth of the neighbour-list skin per step
@@ -248,6 +251,9 @@ def make_step(opts: StepOptions):
         # u^T K u from the contact velocities already at hand (no extra scatter), in W
         eps_p, eps_cell = eps
         spin_sq = jnp.sum(eps_p * u.spin**2) if opts.rotations else 0.0
+        if bending:
+            omega = rp.relative_rotation(u.spin, c)
+            spin_sq = spin_sq + jnp.sum(omega * rp.neck_moment(omega, c))
         dissipation = (jnp.sum(g * rp.apply_damping(g, c)) + jnp.sum(eps_p * u.w**2) + spin_sq
                        + eps_cell * jnp.sum((u.e * data.free_mask) ** 2)) * D_ref
         power = (jnp.sum(-c.f_s * ddelta) + volume * jnp.sum(data.sigma_ext * sym_weights(dtype) * u.e / L_ref)) * D_ref

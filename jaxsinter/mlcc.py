@@ -55,6 +55,12 @@ configuration depends on Theta_Ni and on the path eps_BT(Theta_Ni). On a ramp, a
 reached at a higher temperature at a faster rate, where BT is relatively faster (higher Q), and
 Theta_Ni(T_end) ~ 1/(heating rate); both reduce the in-plane mismatch at fast heating.
 
+Numerics: neck moments on (``StepOptions(neck_bending=True)``, the sweep default). Without
+  them an additive particle hanging on one small Ni-BT neck, or a chain of two, rolls against the
+  regularising drag alone (1e-9 of its damping): explicit Euler then chatters on that mode and
+  the step fell from 0.5 s to 0.01 s (seed 1 with additive at 890 degC), and a Ni pair 1 nm apart
+  chattered at 0.0016 s (seed 4 at 754 degC). With the moments both run at ~1 s steps.
+
 Sizes (:func:`default_distributions`): Ni radius lognormal, median 0.28 µm, sigma 0.2,
 truncated 0.18-0.42 µm; BT additive median radius 0.2 µm (sigma 0.1; real additives are ~50 nm,
 which would multiply the particle count by ~60). With 0.12 µm additive particles (N = 542 for

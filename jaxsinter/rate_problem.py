@@ -6,11 +6,15 @@ the symmetric cell strain rate D minimise the convex quadratic
 
     Phi(u) = 1/2 sum_c [c_n (g_c . n_c)^2 + c_t |g_c - (g_c . n_c) n_c|^2]
              - sum_c N_s,c n_c . g_c  - V sigma_ext : D
+             + 1/2 sum_c [c_r |Omega_c - (Omega_c . n_c) n_c|^2 + c_w (Omega_c . n_c)^2]
              + 1/2 sum_i eps_i (|w_i|^2 + |W_i|^2) + 1/2 eps_cell |e|^2
 
 with g_c = D l_c + w_j - w_i + [n_c]x (W_i + W_j) the relative velocity of j with respect
 to i at the contact (l_c = x_j - x_i through periodic images, n_c = l_c / |l_c|), and
-delta_dot_c = -g_c . n_c. Stationarity of Phi in w is force balance on each particle, in W
+delta_dot_c = -g_c . n_c. The neck-moment terms (c_r bending, c_w twisting, of the relative
+rotation rate Omega_c = W_j / R_j - W_i / R_i; :mod:`jaxsinter.contact`) are present only with
+``bending=True``; without them rolling of a particle on its neighbour dissipates nothing, and
+its resistance is eps alone. Stationarity of Phi in w is force balance on each particle, in W
 moment balance, in the free components of D zero (or prescribed) cell stress. The
 minimiser solves one sparse symmetric positive-definite system K u = b, solved here by
 block-Jacobi preconditioned conjugate gradients with a warm start, wrapped in
@@ -56,6 +60,8 @@ class Contacts(NamedTuple):
     l: (3,P) branch vector x_j - x_i (m); n: (3,P) unit normal; delta: (P,) indentation (m);
     R_i, R_j, R_star: (P,) radii (m); a_sq: (P,) squared neck radius (m^2);
     c_n, c_t: (P,) normal / tangential damping (N s/m, or per unit reduced time);
+    c_r, c_w: (P,) neck bending / twisting coefficients (N m s, or per unit reduced time; zero
+    unless built with ``bending=True``);
     f_s: (P,) sintering force N_s (N, tensile < 0), zero where inactive.
     """
 
@@ -73,6 +79,8 @@ class Contacts(NamedTuple):
     c_n: jnp.ndarray
     c_t: jnp.ndarray
     f_s: jnp.ndarray
+    c_r: jnp.ndarray
+    c_w: jnp.ndarray
 
 
 class SolveInfo(NamedTuple):
@@ -97,6 +105,25 @@ def contact_velocity(u: Unknowns, c: Contacts, L_ref, rotations: bool):
     if rotations:
         g = g + jnp.cross(c.n, u.spin[:, c.i] + u.spin[:, c.j], axis=0)
     return jnp.where(c.valid, g, 0.0)
+
+
+def relative_rotation(spin, c: Contacts):
+    """Omega_c (3,P) = omega_j - omega_i at each contact (1/s or per unit Theta), from spin = R omega."""
+    return jnp.where(c.valid, spin[:, c.j] / c.R_j - spin[:, c.i] / c.R_i, 0.0)
+
+
+def neck_moment(omega, c: Contacts):
+    """Resisting neck moment magnitude C_rot Omega (3,P): c_r on the in-plane part, c_w on the normal part."""
+    on = jnp.sum(omega * c.n, axis=0)
+    return c.c_r * omega + ((c.c_w - c.c_r) * on) * c.n
+
+
+def neck_moment_transpose(m, c: Contacts, n_particles: int):
+    """(3,N) generalised forces on the spins of moments m (3,P): +m / R_j on j, -m / R_i on i."""
+    m = jnp.where(c.valid, m, 0.0)
+    ij = jnp.concatenate([c.j, c.i])
+    vals = jnp.concatenate([m / c.R_j, -m / c.R_i], axis=1)
+    return jnp.zeros((3, n_particles), m.dtype).at[:, ij].add(vals)
 
 
 def _scatter_pairs(f, c: Contacts, n_particles: int, sign_i: float):
@@ -139,10 +166,11 @@ def regularisation(c: Contacts, n_particles: int, rel):
     return eps, rel * jnp.where(total > 0, total, 1.0)
 
 
-def make_matvec(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
+def make_matvec(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool, bending: bool = False):
     """K u restricted to the free unknowns (identity on prescribed strain-rate components).
 
-    eps = (eps_particles (N,), eps_cell) from :func:`regularisation`.
+    eps = (eps_particles (N,), eps_cell) from :func:`regularisation`; ``bending`` adds the neck
+    moments (needs ``rotations``).
     """
     eps, eps_cell = eps
 
@@ -151,6 +179,8 @@ def make_matvec(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations:
         g = contact_velocity(uf, c, L_ref, rotations)
         k = contact_velocity_transpose(apply_damping(g, c), c, n_particles, L_ref, rotations)
         spin = k.spin + eps * uf.spin if rotations else u.spin
+        if rotations and bending:
+            spin = spin + neck_moment_transpose(neck_moment(relative_rotation(uf.spin, c), c), c, n_particles)
         return Unknowns(k.w + eps * uf.w, spin, (k.e + eps_cell * uf.e) * free_mask + u.e * (1.0 - free_mask))
 
     return matvec
@@ -175,7 +205,7 @@ def _pair_blocks(M, c: Contacts, n_particles: int):
     return jnp.zeros((3, 3, n_particles), M.dtype).at[:, :, ij].add(vals)
 
 
-def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
+def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool, bending: bool = False):
     """3x3 block-Jacobi preconditioner for w and spin, dense 6x6 for the cell block."""
     eps, eps_cell = eps
     nn = c.n[:, None, :] * c.n[None, :, :]  # (3,3,P)
@@ -193,7 +223,13 @@ def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations
     Bs_inv = None
     if rotations:
         Ct = jnp.where(c.valid, c.c_t * (eye - nn), 0.0)
-        Bs_inv = safe_inv(_pair_blocks(Ct, c, n_particles))
+        Bs = _pair_blocks(Ct, c, n_particles)
+        if bending:
+            Cr = jnp.where(c.valid, c.c_r * (eye - nn) + c.c_w * nn, 0.0)
+            ij = jnp.concatenate([c.j, c.i])
+            vals = jnp.concatenate([Cr / c.R_j**2, Cr / c.R_i**2], axis=2)
+            Bs = Bs + jnp.zeros((3, 3, n_particles), Cr.dtype).at[:, :, ij].add(vals)
+        Bs_inv = safe_inv(Bs)
     # G (3,6,P): d(D l)/de
     cols = []
     for (a, b) in _VOIGT_IJ:
@@ -271,10 +307,10 @@ def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_ite
 
 
 def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref, eps, free_mask,
-                rotations: bool, tol, maxiter: int, fixed_iterations: int = 0):
+                rotations: bool, tol, maxiter: int, fixed_iterations: int = 0, bending: bool = False):
     """Solve K u = b for the rates (differentiable through ``lax.custom_linear_solve``)."""
-    matvec = make_matvec(c, n_particles, L_ref, eps, free_mask, rotations)
-    precond = block_jacobi(c, n_particles, L_ref, eps, free_mask, rotations)
+    matvec = make_matvec(c, n_particles, L_ref, eps, free_mask, rotations, bending)
+    precond = block_jacobi(c, n_particles, L_ref, eps, free_mask, rotations, bending)
     x0 = jax.tree_util.tree_map(lax.stop_gradient, x0)
 
     def solve(mv, rhs):
@@ -295,13 +331,14 @@ def branch_vectors(s, H, i, j):
     return space.raw_transform(H, ds).T
 
 
-def build_contacts(s, H, radii, idx, materials, pair_coeff):
+def build_contacts(s, H, radii, idx, materials, pair_coeff, bending: bool = False):
     """Contact geometry and coefficients for the pairs of an OrderedSparse list.
 
     Args:
       s: (N,3) fractional positions; H: (3,3) cell (m); radii: (N,) (m);
       idx: (2,P) neighbour pairs, padding = N; materials: (N,) int;
       pair_coeff: function (mat_i, mat_j) -> (gamma_s, psi, eta, delta_ratio) per pair;
+      bending: also the neck bending / twisting coefficients c_r, c_w (else zeros).
     """
     N = s.shape[0]
     valid = idx[0] < N
@@ -322,7 +359,12 @@ def build_contacts(s, H, radii, idx, materials, pair_coeff):
     a = contact.neck_radius(a_sq, active)
     f_s = jnp.where(active, contact.sintering_force(a, R_star, gamma_s, psi), 0.0)
     delta = jnp.where(valid, delta, 0.0)
-    return Contacts(i, j, valid, active, l, n, delta, R_i, R_j, R_star, a_sq, c_n, c_t, f_s)
+    if bending:
+        c_r = jnp.where(active, contact.bending_viscosity(a_sq, ratio), 0.0)
+        c_w = jnp.where(active, contact.twisting_viscosity(c_t, a_sq), 0.0)
+    else:
+        c_r = c_w = jnp.zeros_like(c_n)
+    return Contacts(i, j, valid, active, l, n, delta, R_i, R_j, R_star, a_sq, c_n, c_t, f_s, c_r, c_w)
 
 
 def rhs(c: Contacts, n_particles: int, L_ref, volume, sigma_ext_voigt, free_mask, rotations: bool) -> Unknowns:

@@ -283,7 +283,7 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     Args:
       packings, params, schedules: one per variant (length B). Parameters are SinterParams.
       cell, stop: shared or one per variant.
-      options: static numerical options.
+      options: static numerical options (``neck_bending`` needs ``rotations``).
       tangents: optional list (per variant) of SinterParams pytrees with a leading axis of
         directions (k,); derivatives of every observable are returned in ``RunResult.tangents``.
       skin_fraction: neighbour-list skin as a fraction of the mean radius.
@@ -306,6 +306,8 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
       one RunResult per variant.
     """
     B = len(packings)
+    if options.neck_bending and not options.rotations:
+        raise InputError("options.neck_bending", True, "neck moments act on the spins: set rotations = True")
     if not (len(params) == len(schedules) == B):
         raise InputError("variants", (len(packings), len(params), len(schedules)),
                          "packings, params and schedules must have the same length")

@@ -21,7 +21,9 @@ Config sections (all optional; defaults in ``DEFAULT_CONFIG``)::
     [schedule]  heating_rate (K/min), T_start_C, T_end_C, hold_s
     [model]     cell ("bt" | "rigid" | "free", jaxsinter.mlcc.film_cell), any field of MLCCModel
     [numerics]  max_delta_fraction, chunk_steps, cg_tol, cg_fixed_iterations, max_steps,
-                pixel_fraction (pixel / min Ni radius)
+                pixel_fraction (pixel / min Ni radius), neck_bending (default true: neck
+                bending/twisting moments, engine.StepOptions; without them additive particles
+                hanging on one small neck roll freely and hold the explicit step near zero)
 
 Vary names: any key of the sections above (bare name, e.g. ``heating_rate``,
 ``bt_additive``, ``ni_thickness``, ``T_end_C``, ``ni_bt_gamma_s``); ``bt_additive`` may be
@@ -58,7 +60,7 @@ DEFAULT_CONFIG = {
     "schedule": dict(heating_rate=10.0, T_start_C=700.0, T_end_C=1150.0, hold_s=0.0),
     "model": dict(cell="bt"),
     "numerics": dict(max_delta_fraction=0.05, chunk_steps=100, cg_tol=1e-6, cg_fixed_iterations=0,
-                     pixel_fraction=0.125, max_steps=200000),
+                     pixel_fraction=0.125, max_steps=200000, neck_bending=True),
 }
 ALIASES = {"bt_additive_volume_fraction": "bt_additive", "ni_thickness_diameters": "ni_thickness",
            "rate": "heating_rate"}
@@ -281,7 +283,8 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
         cells.append(film_cell(str(c["model"].get("cell", "bt")), sc, m))
     num = cfg["numerics"]
     opts = StepOptions(max_delta_fraction=float(num["max_delta_fraction"]), chunk_steps=int(num["chunk_steps"]),
-                       cg_tol=float(num["cg_tol"]), cg_fixed_iterations=int(num["cg_fixed_iterations"]))
+                       cg_tol=float(num["cg_tol"]), cg_fixed_iterations=int(num["cg_fixed_iterations"]),
+                       neck_bending=bool(num["neck_bending"]))
     max_steps = int(num["max_steps"])
     pixel = lambda p: float(num["pixel_fraction"]) * float(p.radii_m[p.materials == 0].min())  # noqa: E731
     theta = [theta_ni_at_end(s, m) for s, m in zip(scheds, models)]

@@ -66,3 +66,14 @@ def test_unknown_config_key():
         parse_run_config(CONFIG.replace("density = 0.9", "densty = 0.9"))
     with pytest.raises(InputError, match=r"numerics\.tolerance"):
         parse_run_config(CONFIG + "[numerics]\ntolerance = 1e-3\n")
+
+
+def test_neck_bending_needs_rotations():
+    assert parse_run_config(CONFIG + "[numerics]\nneck_bending = true\n").options.neck_bending
+    with pytest.raises(InputError, match=r"numerics\.neck_bending.*rotations"):
+        parse_run_config(CONFIG + "[numerics]\nneck_bending = true\nrotations = false\n")
+    from jaxsinter.engine import StepOptions
+    from jaxsinter.simulate import simulate_batch
+    cfg = parse_run_config(CONFIG)
+    with pytest.raises(InputError, match=r"options\.neck_bending.*rotations"):
+        simulate_batch([cfg.packing], [cfg.params], [cfg.schedule], options=StepOptions(rotations=False, neck_bending=True))

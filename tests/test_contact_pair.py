@@ -108,7 +108,7 @@ def test_contact_operator_transpose_is_exact():
     n = l / jnp.linalg.norm(l, axis=0)
     i = jnp.asarray(rng.integers(0, N, Pn)); j = jnp.asarray((np.asarray(i) + 1 + rng.integers(0, N - 1, Pn)) % N)
     z = jnp.zeros(Pn)
-    c = rp.Contacts(i, j, jnp.ones(Pn, bool), jnp.ones(Pn, bool), l, n, z, z + 1, z + 1, z + 0.5, z, z, z, z)
+    c = rp.Contacts(i, j, jnp.ones(Pn, bool), jnp.ones(Pn, bool), l, n, z, z + 1, z + 1, z + 0.5, z, z, z, z, z, z)
     u0 = rp.Unknowns(jnp.zeros((3, N)), jnp.zeros((3, N)), jnp.zeros(6))
     J = lambda u: rp.contact_velocity(u, c, 2.0, True)
     JT = jax.linear_transpose(J, u0)
@@ -132,3 +132,63 @@ def test_arrhenius_slope():
         times.append(np.interp(0.2 * R, a, t))
     slope = np.polyfit(1 / temps, np.log(np.array(times) / temps), 1)[0]
     assert abs(slope / (Q / P.R_GAS) - 1) < 2e-3, slope * P.R_GAS
+
+
+def _pair_contacts(R1, R2, eta, delta_b, bending):
+    pk = pair_packing(R1, R2, 0.2)
+    s = jnp.asarray(pk.fractional_positions())
+    H = jnp.asarray(pk.cell_m)
+    coeff = lambda mi, mj: (1.72 + 0 * mi, PSI + 0 * mi, eta + 0 * mi, delta_b + 0 * mi)
+    c = rp.build_contacts(s, H, jnp.asarray(pk.radii_m), jnp.array([[0], [1]]), jnp.zeros(2, int), coeff, bending)
+    return pk, c
+
+
+def test_neck_moments_from_imposed_relative_rotation():
+    """A relative rotation rate omega of the two grains meets the moments of contact.py:
+    M = -pi a^6 / (96 Delta_b) omega in the neck plane and -(c_t a^2 / 2) omega along the normal,
+    acting +M on j and -M on i (generalised forces on the spins W = R omega are M / R)."""
+    R1, R2, eta, delta_b = 10e-6, 20e-6, 0.05, 3.7e-28
+    pk, c = _pair_contacts(R1, R2, eta, delta_b, True)
+    omega = np.array([0.7, -1.3, 0.4]) * 1e-3  # rad/s; the pair axis is x
+    spin = jnp.zeros((3, 2)).at[:, 1].set(R2 * omega)  # grain j turns, grain i does not
+    u = rp.Unknowns(jnp.zeros((3, 2)), spin, jnp.zeros(6))
+    with_m = rp.make_matvec(c, 2, 1.0, (jnp.zeros(2), 0.0), jnp.ones(6), True, bending=True)(u)
+    without = rp.make_matvec(c, 2, 1.0, (jnp.zeros(2), 0.0), jnp.ones(6), True, bending=False)(u)
+    R_star = R1 * R2 / (R1 + R2)
+    d = float(np.linalg.norm(pk.positions_m[1] - pk.positions_m[0]))
+    a_sq = 4 * R_star * (R1 + R2 - d)
+    c_t = eta * np.pi * a_sq * R_star**2 / (2 * delta_b)
+    M = np.array([0.5 * c_t * a_sq * omega[0],
+                  np.pi * a_sq**3 / (96 * delta_b) * omega[1],
+                  np.pi * a_sq**3 / (96 * delta_b) * omega[2]])  # resisting moment magnitude on j
+    dspin = np.asarray(with_m.spin - without.spin)
+    np.testing.assert_allclose(dspin[:, 1], M / R2, rtol=1e-12, atol=0)
+    np.testing.assert_allclose(dspin[:, 0], -M / R1, rtol=1e-12, atol=0)
+    np.testing.assert_array_equal(np.asarray(with_m.w), np.asarray(without.w))  # moments exert no force
+
+
+def test_neck_moments_make_rolling_dissipative_and_keep_the_operator_symmetric():
+    """Pure rolling (no sliding at the contact) costs only eps without the neck moments and
+    c_r |omega|^2 with them; K stays symmetric (u.Kv = v.Ku) and positive."""
+    R1, R2, eta, delta_b = 10e-6, 20e-6, 0.05, 3.7e-28
+    pk, c = _pair_contacts(R1, R2, eta, delta_b, True)
+    # j rolls on i about z: W_i + W_j = 0 leaves the contact velocity n x (W_i + W_j) = 0
+    W = np.array([0.0, 0.0, 2e-9])
+    u = rp.Unknowns(jnp.zeros((3, 2)), jnp.stack([-jnp.asarray(W), jnp.asarray(W)], axis=1), jnp.zeros(6))
+    zero_eps = (jnp.zeros(2), 0.0)
+    for bending in (False, True):
+        Ku = rp.make_matvec(c, 2, 1.0, zero_eps, jnp.ones(6), True, bending)(u)
+        uKu = float(sum(jnp.vdot(x, y) for x, y in zip(u, Ku)))
+        omega_z = W[2] / R2 + W[2] / R1
+        expected = float(c.c_r[0]) * omega_z**2 if bending else 0.0
+        assert float(c.c_r[0]) > 0
+        np.testing.assert_allclose(uKu, expected, rtol=1e-12, atol=1e-300)
+    rng = np.random.default_rng(3)
+    K = rp.make_matvec(c, 2, 1.0, zero_eps, jnp.ones(6), True, True)
+    rand = lambda: rp.Unknowns(jnp.asarray(rng.normal(size=(3, 2))) * 1e-9, jnp.asarray(rng.normal(size=(3, 2))) * 1e-9,
+                               jnp.asarray(rng.normal(size=6)) * 1e-9)
+    a, b = rand(), rand()
+    aKb = float(sum(jnp.vdot(x, y) for x, y in zip(a, K(b))))
+    bKa = float(sum(jnp.vdot(x, y) for x, y in zip(b, K(a))))
+    np.testing.assert_allclose(aKb, bKa, rtol=1e-12)
+    assert float(sum(jnp.vdot(x, y) for x, y in zip(a, K(a)))) > 0

@@ -46,9 +46,11 @@ def _check_free_sintering(res, pk, rel_power=1e-6):
     assert abs(res.final_packing.relative_density - o["relative_density"][-1]) < 1e-12
 
 
-def test_dp3d_packing_free_sintering_partial(cu400, cu_params):
-    """Fast-suite version: 0.6365 -> 0.70 with rotations on (the default)."""
-    res = _free_run(cu400, cu_params, 0.70, StepOptions(cg_tol=1e-9))
+@pytest.mark.parametrize("neck_bending", [False, True])
+def test_dp3d_packing_free_sintering_partial(cu400, cu_params, neck_bending):
+    """Fast-suite version: 0.6365 -> 0.70 with rotations on (the default), with and without the
+    neck moments (the power balance then includes their dissipation)."""
+    res = _free_run(cu400, cu_params, 0.70, StepOptions(cg_tol=1e-9, neck_bending=neck_bending))
     assert res.observables["relative_density"][-1] >= 0.70
     assert res.observables["n_contacts"][0] == 1243  # contacts of the dp3D packing (PHYSICS.md section 2)
     _check_free_sintering(res, cu400)
@@ -98,7 +100,10 @@ def test_jvp_matches_central_differences(small_case, leaf):
     tangent = jax.tree_util.tree_map(lambda x: x[None], direction)
     res = simulate(pk, pr, sched, CellControl.free(), stop, opts, tangents=tangent)
     jvp = res.tangents["relative_density"][0, -1]
-    h = 1e-4 if leaf == "log_delta_ref" else 10.0  # J/mol
+    # The step length is a min over limits, so the discrete map has kinks where the binding limit
+    # changes; h = 1e-4 in ln Delta straddles one (one-sided slopes 2.06789e-2 / 2.11846e-2 there,
+    # against 2.06776e-2 / 2.06775e-2 at h = 1e-5 and the JVP's 2.06776e-2; measured).
+    h = 1e-5 if leaf == "log_delta_ref" else 10.0  # J/mol
 
     def shifted(sign):
         return pr._replace(pair=pr.pair._replace(**{leaf: getattr(pr.pair, leaf) + sign * h}))

@@ -97,7 +97,7 @@ def test_constrained_film_opens_discontinuities_free_film_closes_them(tmp_path):
     green = discontinuity(p, "Ni", pixel_size_m=pix).discontinuity
     tr = DiscontinuityTracker([p, p], pixel_size_m=pix)
     res = simulate_batch([p, p], [m.params()] * 2, [s, s], cells, StopCondition(),
-                         StepOptions(max_delta_fraction=0.1, chunk_steps=500), on_chunk=tr)
+                         StepOptions(max_delta_fraction=0.1, chunk_steps=500, neck_bending=True), on_chunk=tr)
     bt, free = res
     d_bt = discontinuity(bt.final_packing, "Ni", pixel_size_m=pix)
     d_free = discontinuity(free.final_packing, "Ni", pixel_size_m=pix)

@@ -10,11 +10,13 @@ import pytest
 from jaxsinter import sweep
 from jaxsinter.errors import InputError
 
-# A short run (40 steps from 1000 degC) of the default film. XLA does not evaluate a vmapped
-# program bitwise like the unbatched one (the matvec differs in the last bit), so the comparison
-# needs solves converged far below 1e-10 (cg_tol 1e-12): an unconverged CG (fixed iterations)
-# amplifies those last-bit differences to 1e-8 in the spins of loosely bonded particles after a
-# single step (measured), which measures the solver, not the batching.
+# A short run (40 steps from 1000 degC) of the default film (neck moments on, the sweep default).
+# XLA does not evaluate a vmapped program bitwise like the unbatched one (the matvec differs in
+# the last bit), so the comparison needs solves converged far below 1e-10 (cg_tol 1e-12): an
+# unconverged CG (fixed iterations) amplifies those last-bit differences to 1e-8 in the spins of
+# loosely bonded particles after a single step (measured), which measures the solver, not the
+# batching. Without the neck moments (free rolling, resisted by the 1e-9 regularisation alone)
+# positions differed by 4.1e-9 even at cg_tol 1e-12; with them by 5.4e-13 (measured).
 EQ_CFG = {"schedule": {"T_start_C": 1000.0, "T_end_C": 1150.0},
           "numerics": {"chunk_steps": 20, "cg_tol": 1e-12, "max_steps": 40}}
 EQ_VARY = {"heating_rate": [20.0, 50.0]}
@@ -43,10 +45,9 @@ def test_default_config_file_loads():
 
 def _assert_equal_runs(d):
     # sweep results and per-step observables (strain, time, contacts, density): relative 1e-10;
-    # particle positions (fractional, absolute) are reported by max_difference as well and are
-    # held to 1e-7 (round-off amplified by the near-singular modes of loosely bonded particles)
+    # particle positions (fractional, absolute): 1e-10
     assert d["observables"] < 1e-10 and d["cell"] < 1e-10 and d["discontinuity"] < 1e-10, d
-    assert d["positions"] < 1e-7, d
+    assert d["positions"] < 1e-10, d
 
 
 @pytest.mark.slow

@@ -47,7 +47,7 @@ def progress(b, rows, st, ever):
 
 tracker = DiscontinuityTracker([pk], chain=progress, pixel_size_m=pix)
 r = simulate_batch([pk], [m.params()], [sc], [mlcc.film_cell(a.cell, sc, m)], StopCondition(),
-                   StepOptions(max_delta_fraction=0.1, chunk_steps=500), on_chunk=tracker)[0]
+                   StepOptions(max_delta_fraction=0.1, chunk_steps=500, neck_bending=True), on_chunk=tracker)[0]
 d = discontinuity(r.final_packing, "Ni", pixel_size_m=pix)
 tag = f"s{a.seed}_r{a.rate:g}_{a.cell}_a{a.additive:g}"
 os.makedirs(a.out, exist_ok=True)
