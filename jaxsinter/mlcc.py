@@ -298,8 +298,14 @@ def theta_ni_at_end(schedule: Schedule, model: MLCCModel = MLCCModel(), n: int =
 
 
 def film_density(packing) -> float:
-    """Solid fraction of the film slab: particle volume / (in-plane area x z extent of the Ni particles)."""
-    z = packing.positions_m[:, 2]
+    """Solid fraction of the film slab: particle volume / (in-plane area x z extent of the particles).
+
+    z is unwrapped about the film's circular mean in the periodic z direction, so a film that
+    has drifted across the z boundary of its cell is measured whole (the cell is upper triangular).
+    """
+    sz = packing.fractional_positions()[:, 2]
+    zc = np.angle(np.mean(np.exp(2j * np.pi * sz))) / (2 * np.pi)
+    z = (np.mod(sz - zc + 0.5, 1.0) - 0.5) * packing.cell_m[2, 2]
     r = packing.radii_m
     h = float(np.max(z + r) - np.min(z - r))
     A = abs(np.linalg.det(packing.cell_m[:2, :2]))

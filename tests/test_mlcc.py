@@ -1,4 +1,6 @@
 """The MLCC film model: parameters, BT shrinkage law, film geometry, and free vs constrained films."""
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -65,6 +67,21 @@ def test_film_geometry_free_surfaces():
     assert (q.materials == 1).sum() > 0
     t = mlcc.make_film(seed=0, n_target=p.n - 5)
     assert t.n == p.n - 5
+
+
+def test_film_density_of_a_film_across_the_z_boundary():
+    """The slab density does not change when the film drifts across the periodic z boundary."""
+    p = mlcc.make_film(seed=0)
+    rho = mlcc.film_density(p)
+    V = np.sum(4 / 3 * np.pi * p.radii_m**3)
+    h = (p.positions_m[:, 2] + p.radii_m).max() - (p.positions_m[:, 2] - p.radii_m).min()
+    assert rho == pytest.approx(V / (abs(np.linalg.det(p.cell_m[:2, :2])) * h), rel=1e-12)
+    Lz = p.cell_m[2, 2]
+    x = p.positions_m.copy()
+    x[:, 2] = np.mod(x[:, 2] - x[:, 2].mean() + 0.99 * Lz, Lz)  # the film now straddles z = Lz
+    moved = dataclasses.replace(p, positions_m=x)
+    assert np.ptp(moved.positions_m[:, 2]) > 0.5 * Lz
+    assert mlcc.film_density(moved) == pytest.approx(rho, rel=1e-12)
 
 
 def test_theta_scales_inversely_with_heating_rate():

@@ -39,6 +39,40 @@ def restrict(row, seeds):
                 std=float(vals.std(ddof=1)) if vals.size > 1 else 0.0)
 
 
+def paired_additive(rows):
+    """Additive minus no-additive discontinuity on the seeds run both ways, per constrained rate:
+    dict(rate, additive, seeds, differences, mean, std (ddof 1), t = mean / (std / sqrt(n)))."""
+    out = []
+    for r in [r for r in rows if r["cell"] == "bt" and r["additive"] > 0]:
+        same = [p for p in rows if p["cell"] == "bt" and p["additive"] == 0 and p["rate"] == r["rate"]]
+        if not same:
+            continue
+        base = dict(zip(same[0]["seeds"], same[0]["values"]))
+        seeds = [sd for sd in r["seeds"] if sd in base]
+        diff = np.array([v - base[sd] for sd, v in zip(r["seeds"], r["values"]) if sd in base])
+        if diff.size < 2:
+            continue
+        sd_ = float(diff.std(ddof=1))
+        out.append(dict(rate=r["rate"], additive=r["additive"], seeds=seeds, differences=diff.tolist(),
+                        mean=float(diff.mean()), std=sd_, t=float(diff.mean() / (sd_ / np.sqrt(diff.size)))))
+    return out
+
+
+def film_uncovered(run, folder=HERE):
+    """1 - coverage of the electrode plane by every film particle (Ni and BT additive) of the
+    run's final packing (its .h5), same pixel as the Ni discontinuity; None without the file."""
+    path = os.path.join(folder, f"s{run['seed']}_r{run['rate']:g}_{run['cell']}_a{run['additive']:g}.h5")
+    if not os.path.exists(path):
+        return None
+    from jaxsinter.discontinuity import discontinuity_from_arrays
+    from jaxsinter.io_packing import load_packing
+
+    pk = load_packing(path)
+    pix = 0.125 * float(pk.radii_m[pk.materials == 0].min())
+    return discontinuity_from_arrays(pk.positions_m, pk.radii_m, pk.cell_m, np.ones(pk.n, bool),
+                                     pixel_size_m=pix).discontinuity
+
+
 def figure(rows, path):
     import matplotlib
 
@@ -83,4 +117,13 @@ if __name__ == "__main__":
         print(f"{r['cell']:5s} {r['rate']:5g} K/min additive {r['additive']:g}: "
               f"{100 * r['mean']:.2f} ± {100 * r['std']:.2f} % (seeds {r['seeds']}; green {100 * r['green_mean']:.2f} %; "
               f"values {[round(100 * v, 2) for v in r['values']]})")
+    for d in paired_additive(rows):
+        print(f"additive {d['additive']:g} - none at {d['rate']:g} K/min, seeds {d['seeds']}: "
+              f"{100 * d['mean']:+.2f} ± {100 * d['std']:.2f} points (t = {d['t']:.2f}; "
+              f"differences {[round(100 * v, 2) for v in d['differences']]})")
+    for r in sorted((r for r in load() if r["cell"] == "bt" and r["rate"] == 5.0), key=lambda r: (r["additive"], r["seed"])):
+        u = film_uncovered(r)
+        if u is not None:
+            print(f"seed {r['seed']} additive {r['additive']:g}: Ni discontinuity {100 * r['discontinuity']:.2f} %, "
+                  f"plane uncovered by the whole film (Ni + additive) {100 * u:.2f} %")
     figure(rows, os.path.join(HERE, "discontinuity.png"))
