@@ -170,8 +170,8 @@ def make_step(opts: StepOptions):
         def pair_coeff(mi, mj):
             return pp.gamma_s[mi, mj], pp.psi[mi, mj], pp.eta[mi, mj], ratio[mi, mj]
 
-        bending = opts.rotations and opts.neck_bending
-        c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff, bending)
+        c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff,
+                              opts.rotations and opts.neck_bending)
         L_ref = jnp.cbrt(volume)
         n_active = jnp.sum(c.active)
         eps = rp.regularisation(c, N, opts.regularisation)
@@ -181,11 +181,11 @@ def make_step(opts: StepOptions):
         rate_now = jax.vmap(lambda col: jnp.interp(state.t, data.strain_rate_t, col), in_axes=1)(data.strain_rate)
         e_fixed = rate_now * (1.0 - data.free_mask) * L_ref / D_ref
         u_fixed = rp.Unknowns(jnp.zeros((3, N), dtype), jnp.zeros((3, N if opts.rotations else 0), dtype), e_fixed)
-        full = rp.make_matvec(c, N, L_ref, eps, ones, opts.rotations, bending)
+        full = rp.make_matvec(c, N, L_ref, eps, ones, opts.rotations)
         k_fixed = full(u_fixed)
         b = rp.Unknowns(b.w - k_fixed.w, b.spin - k_fixed.spin, (b.e - k_fixed.e) * data.free_mask)
         u_free, info = rp.solve_rates(c, b, aux.u, N, L_ref, eps, data.free_mask, opts.rotations,
-                                      opts.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations, bending)
+                                      opts.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations)
         u = rp.Unknowns(u_free.w, u_free.spin, u_free.e * data.free_mask + e_fixed)
 
         # step length from geometry, in Theta
@@ -251,7 +251,7 @@ def make_step(opts: StepOptions):
         # u^T K u from the contact velocities already at hand (no extra scatter), in W
         eps_p, eps_cell = eps
         spin_sq = jnp.sum(eps_p * u.spin**2) if opts.rotations else 0.0
-        if bending:
+        if c.has_moments:
             omega = rp.relative_rotation(u.spin, c)
             spin_sq = spin_sq + jnp.sum(omega * rp.neck_moment(omega, c))
         dissipation = (jnp.sum(g * rp.apply_damping(g, c)) + jnp.sum(eps_p * u.w**2) + spin_sq

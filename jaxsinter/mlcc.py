@@ -264,12 +264,8 @@ def make_film(seed: int = 0, ni_thickness_diameters: float = 3.0, bt_additive: f
     keep = rep.layer_index == 1
     s = p.fractional_positions()
     H = p.cell_m
-    # unwrap the film's z around its centre (the layer does not straddle the boundary)
-    z = s[keep, 2]
-    zc = np.angle(np.mean(np.exp(2j * np.pi * z))) / (2 * np.pi)
-    dz = np.mod(z - zc + 0.5, 1.0) - 0.5
     x = (s[keep] @ H.T)
-    x[:, 2] = dz * H[2, 2]
+    x[:, 2] = _unwrapped_z_fraction(s[keep, 2]) * H[2, 2]
     r = p.radii_m[keep]
     mats = p.materials[keep]
     if n_target is not None and int(n_target) < r.size:
@@ -297,15 +293,20 @@ def theta_ni_at_end(schedule: Schedule, model: MLCCModel = MLCCModel(), n: int =
     return float(np.trapezoid(np.asarray(delta_b(T, ni.delta_D0b, ni.Q_b, ni.omega)), t))
 
 
+def _unwrapped_z_fraction(sz):
+    """Fractional z of a film (N,) unwrapped into (-1/2, 1/2] about its circular mean, so that a
+    film straddling the periodic z boundary comes out whole and centred on 0."""
+    zc = np.angle(np.mean(np.exp(2j * np.pi * sz))) / (2 * np.pi)
+    return np.mod(sz - zc + 0.5, 1.0) - 0.5
+
+
 def film_density(packing) -> float:
     """Solid fraction of the film slab: particle volume / (in-plane area x z extent of the particles).
 
     z is unwrapped about the film's circular mean in the periodic z direction, so a film that
     has drifted across the z boundary of its cell is measured whole (the cell is upper triangular).
     """
-    sz = packing.fractional_positions()[:, 2]
-    zc = np.angle(np.mean(np.exp(2j * np.pi * sz))) / (2 * np.pi)
-    z = (np.mod(sz - zc + 0.5, 1.0) - 0.5) * packing.cell_m[2, 2]
+    z = _unwrapped_z_fraction(packing.fractional_positions()[:, 2]) * packing.cell_m[2, 2]
     r = packing.radii_m
     h = float(np.max(z + r) - np.min(z - r))
     A = abs(np.linalg.det(packing.cell_m[:2, :2]))

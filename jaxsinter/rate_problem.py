@@ -12,8 +12,8 @@ the symmetric cell strain rate D minimise the convex quadratic
 with g_c = D l_c + w_j - w_i + [n_c]x (W_i + W_j) the relative velocity of j with respect
 to i at the contact (l_c = x_j - x_i through periodic images, n_c = l_c / |l_c|), and
 delta_dot_c = -g_c . n_c. The neck-moment terms (c_r bending, c_w twisting, of the relative
-rotation rate Omega_c = W_j / R_j - W_i / R_i; :mod:`jaxsinter.contact`) are present only with
-``bending=True``; without them rolling of a particle on its neighbour dissipates nothing, and
+rotation rate Omega_c = W_j / R_j - W_i / R_i; :mod:`jaxsinter.contact`) are present only when
+the contacts carry them (``build_contacts(..., bending=True)``); without them rolling of a particle on its neighbour dissipates nothing, and
 its resistance is eps alone. Stationarity of Phi in w is force balance on each particle, in W
 moment balance, in the free components of D zero (or prescribed) cell stress. The
 minimiser solves one sparse symmetric positive-definite system K u = b, solved here by
@@ -60,8 +60,8 @@ class Contacts(NamedTuple):
     l: (3,P) branch vector x_j - x_i (m); n: (3,P) unit normal; delta: (P,) indentation (m);
     R_i, R_j, R_star: (P,) radii (m); a_sq: (P,) squared neck radius (m^2);
     c_n, c_t: (P,) normal / tangential damping (N s/m, or per unit reduced time);
-    c_r, c_w: (P,) neck bending / twisting coefficients (N m s, or per unit reduced time; zero
-    unless built with ``bending=True``);
+    c_r, c_w: (P,) neck bending / twisting coefficients (N m s, or per unit reduced time), or
+    None when the contacts carry no neck moments (``build_contacts(..., bending=False)``);
     f_s: (P,) sintering force N_s (N, tensile < 0), zero where inactive.
     """
 
@@ -79,8 +79,13 @@ class Contacts(NamedTuple):
     c_n: jnp.ndarray
     c_t: jnp.ndarray
     f_s: jnp.ndarray
-    c_r: jnp.ndarray
-    c_w: jnp.ndarray
+    c_r: jnp.ndarray | None = None
+    c_w: jnp.ndarray | None = None
+
+    @property
+    def has_moments(self) -> bool:
+        """Static (pytree structure): whether the neck moments are part of the operator."""
+        return self.c_r is not None
 
 
 class SolveInfo(NamedTuple):
@@ -121,16 +126,19 @@ def neck_moment(omega, c: Contacts):
 def neck_moment_transpose(m, c: Contacts, n_particles: int):
     """(3,N) generalised forces on the spins of moments m (3,P): +m / R_j on j, -m / R_i on i."""
     m = jnp.where(c.valid, m, 0.0)
+    return _scatter_ends(m / c.R_j, -m / c.R_i, c, n_particles)
+
+
+def _scatter_ends(v_j, v_i, c: Contacts, n_particles: int):
+    """(..., N) sums of per-pair values (..., P): v_j onto particle j, v_i onto i (one scatter of 2P)."""
     ij = jnp.concatenate([c.j, c.i])
-    vals = jnp.concatenate([m / c.R_j, -m / c.R_i], axis=1)
-    return jnp.zeros((3, n_particles), m.dtype).at[:, ij].add(vals)
+    vals = jnp.concatenate([v_j, v_i], axis=-1)
+    return jnp.zeros(v_j.shape[:-1] + (n_particles,), v_j.dtype).at[..., ij].add(vals)
 
 
 def _scatter_pairs(f, c: Contacts, n_particles: int, sign_i: float):
-    """(3,N) sum over pairs of f at j and sign_i * f at i (one scatter of 2P columns)."""
-    ij = jnp.concatenate([c.j, c.i])
-    vals = jnp.concatenate([f, sign_i * f], axis=1)
-    return jnp.zeros((3, n_particles), f.dtype).at[:, ij].add(vals)
+    """(3,N) sum over pairs of f at j and sign_i * f at i."""
+    return _scatter_ends(f, sign_i * f, c, n_particles)
 
 
 def contact_velocity_transpose(f, c: Contacts, n_particles: int, L_ref, rotations: bool) -> Unknowns:
@@ -157,20 +165,19 @@ def regularisation(c: Contacts, n_particles: int, rel):
     and eps_cell = rel * sum c_n for the cell block. Makes K positive definite (rattlers, free
     spins, rigid translation) while staying ``rel`` below each particle's own damping."""
     ones = c.active.astype(c.c_n.dtype)
-    both = jnp.concatenate([c.j, c.i])
-    s = jnp.zeros(n_particles, c.c_n.dtype).at[both].add(jnp.concatenate([c.c_n, c.c_n]))
-    k = jnp.zeros(n_particles, c.c_n.dtype).at[both].add(jnp.concatenate([ones, ones]))
+    s = _scatter_ends(c.c_n, c.c_n, c, n_particles)
+    k = _scatter_ends(ones, ones, c, n_particles)
     total = jnp.sum(c.c_n)
     mean = jnp.where(total > 0, total / jnp.maximum(jnp.sum(ones), 1.0), 1.0)
     eps = rel * jnp.where(k > 0, s / jnp.maximum(k, 1.0), mean)
     return eps, rel * jnp.where(total > 0, total, 1.0)
 
 
-def make_matvec(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool, bending: bool = False):
+def make_matvec(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
     """K u restricted to the free unknowns (identity on prescribed strain-rate components).
 
-    eps = (eps_particles (N,), eps_cell) from :func:`regularisation`; ``bending`` adds the neck
-    moments (needs ``rotations``).
+    eps = (eps_particles (N,), eps_cell) from :func:`regularisation`; the neck moments enter
+    when ``c`` carries them (and ``rotations``).
     """
     eps, eps_cell = eps
 
@@ -179,7 +186,7 @@ def make_matvec(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations:
         g = contact_velocity(uf, c, L_ref, rotations)
         k = contact_velocity_transpose(apply_damping(g, c), c, n_particles, L_ref, rotations)
         spin = k.spin + eps * uf.spin if rotations else u.spin
-        if rotations and bending:
+        if rotations and c.has_moments:
             spin = spin + neck_moment_transpose(neck_moment(relative_rotation(uf.spin, c), c), c, n_particles)
         return Unknowns(k.w + eps * uf.w, spin, (k.e + eps_cell * uf.e) * free_mask + u.e * (1.0 - free_mask))
 
@@ -200,12 +207,10 @@ def _inv3(A):
 
 def _pair_blocks(M, c: Contacts, n_particles: int):
     """Sum (3,3,P) per-pair blocks onto both particles -> (3,3,N)."""
-    ij = jnp.concatenate([c.j, c.i])
-    vals = jnp.concatenate([M, M], axis=2)
-    return jnp.zeros((3, 3, n_particles), M.dtype).at[:, :, ij].add(vals)
+    return _scatter_ends(M, M, c, n_particles)
 
 
-def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool, bending: bool = False):
+def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
     """3x3 block-Jacobi preconditioner for w and spin, dense 6x6 for the cell block."""
     eps, eps_cell = eps
     nn = c.n[:, None, :] * c.n[None, :, :]  # (3,3,P)
@@ -224,11 +229,9 @@ def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations
     if rotations:
         Ct = jnp.where(c.valid, c.c_t * (eye - nn), 0.0)
         Bs = _pair_blocks(Ct, c, n_particles)
-        if bending:
+        if c.has_moments:
             Cr = jnp.where(c.valid, c.c_r * (eye - nn) + c.c_w * nn, 0.0)
-            ij = jnp.concatenate([c.j, c.i])
-            vals = jnp.concatenate([Cr / c.R_j**2, Cr / c.R_i**2], axis=2)
-            Bs = Bs + jnp.zeros((3, 3, n_particles), Cr.dtype).at[:, :, ij].add(vals)
+            Bs = Bs + _scatter_ends(Cr / c.R_j**2, Cr / c.R_i**2, c, n_particles)
         Bs_inv = safe_inv(Bs)
     # G (3,6,P): d(D l)/de
     cols = []
@@ -307,10 +310,10 @@ def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_ite
 
 
 def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref, eps, free_mask,
-                rotations: bool, tol, maxiter: int, fixed_iterations: int = 0, bending: bool = False):
+                rotations: bool, tol, maxiter: int, fixed_iterations: int = 0):
     """Solve K u = b for the rates (differentiable through ``lax.custom_linear_solve``)."""
-    matvec = make_matvec(c, n_particles, L_ref, eps, free_mask, rotations, bending)
-    precond = block_jacobi(c, n_particles, L_ref, eps, free_mask, rotations, bending)
+    matvec = make_matvec(c, n_particles, L_ref, eps, free_mask, rotations)
+    precond = block_jacobi(c, n_particles, L_ref, eps, free_mask, rotations)
     x0 = jax.tree_util.tree_map(lax.stop_gradient, x0)
 
     def solve(mv, rhs):
@@ -338,7 +341,7 @@ def build_contacts(s, H, radii, idx, materials, pair_coeff, bending: bool = Fals
       s: (N,3) fractional positions; H: (3,3) cell (m); radii: (N,) (m);
       idx: (2,P) neighbour pairs, padding = N; materials: (N,) int;
       pair_coeff: function (mat_i, mat_j) -> (gamma_s, psi, eta, delta_ratio) per pair;
-      bending: also the neck bending / twisting coefficients c_r, c_w (else zeros).
+      bending: also the neck bending / twisting coefficients c_r, c_w (else None: no moments).
     """
     N = s.shape[0]
     valid = idx[0] < N
@@ -359,11 +362,10 @@ def build_contacts(s, H, radii, idx, materials, pair_coeff, bending: bool = Fals
     a = contact.neck_radius(a_sq, active)
     f_s = jnp.where(active, contact.sintering_force(a, R_star, gamma_s, psi), 0.0)
     delta = jnp.where(valid, delta, 0.0)
+    c_r = c_w = None
     if bending:
         c_r = jnp.where(active, contact.bending_viscosity(a_sq, ratio), 0.0)
         c_w = jnp.where(active, contact.twisting_viscosity(c_t, a_sq), 0.0)
-    else:
-        c_r = c_w = jnp.zeros_like(c_n)
     return Contacts(i, j, valid, active, l, n, delta, R_i, R_j, R_star, a_sq, c_n, c_t, f_s, c_r, c_w)
 
 

@@ -108,7 +108,7 @@ def test_contact_operator_transpose_is_exact():
     n = l / jnp.linalg.norm(l, axis=0)
     i = jnp.asarray(rng.integers(0, N, Pn)); j = jnp.asarray((np.asarray(i) + 1 + rng.integers(0, N - 1, Pn)) % N)
     z = jnp.zeros(Pn)
-    c = rp.Contacts(i, j, jnp.ones(Pn, bool), jnp.ones(Pn, bool), l, n, z, z + 1, z + 1, z + 0.5, z, z, z, z, z, z)
+    c = rp.Contacts(i, j, jnp.ones(Pn, bool), jnp.ones(Pn, bool), l, n, z, z + 1, z + 1, z + 0.5, z, z, z, z)
     u0 = rp.Unknowns(jnp.zeros((3, N)), jnp.zeros((3, N)), jnp.zeros(6))
     J = lambda u: rp.contact_velocity(u, c, 2.0, True)
     JT = jax.linear_transpose(J, u0)
@@ -149,11 +149,12 @@ def test_neck_moments_from_imposed_relative_rotation():
     acting +M on j and -M on i (generalised forces on the spins W = R omega are M / R)."""
     R1, R2, eta, delta_b = 10e-6, 20e-6, 0.05, 3.7e-28
     pk, c = _pair_contacts(R1, R2, eta, delta_b, True)
+    _, c_plain = _pair_contacts(R1, R2, eta, delta_b, False)
     omega = np.array([0.7, -1.3, 0.4]) * 1e-3  # rad/s; the pair axis is x
     spin = jnp.zeros((3, 2)).at[:, 1].set(R2 * omega)  # grain j turns, grain i does not
     u = rp.Unknowns(jnp.zeros((3, 2)), spin, jnp.zeros(6))
-    with_m = rp.make_matvec(c, 2, 1.0, (jnp.zeros(2), 0.0), jnp.ones(6), True, bending=True)(u)
-    without = rp.make_matvec(c, 2, 1.0, (jnp.zeros(2), 0.0), jnp.ones(6), True, bending=False)(u)
+    with_m = rp.make_matvec(c, 2, 1.0, (jnp.zeros(2), 0.0), jnp.ones(6), True)(u)
+    without = rp.make_matvec(c_plain, 2, 1.0, (jnp.zeros(2), 0.0), jnp.ones(6), True)(u)
     R_star = R1 * R2 / (R1 + R2)
     d = float(np.linalg.norm(pk.positions_m[1] - pk.positions_m[0]))
     a_sq = 4 * R_star * (R1 + R2 - d)
@@ -177,14 +178,15 @@ def test_neck_moments_make_rolling_dissipative_and_keep_the_operator_symmetric()
     u = rp.Unknowns(jnp.zeros((3, 2)), jnp.stack([-jnp.asarray(W), jnp.asarray(W)], axis=1), jnp.zeros(6))
     zero_eps = (jnp.zeros(2), 0.0)
     for bending in (False, True):
-        Ku = rp.make_matvec(c, 2, 1.0, zero_eps, jnp.ones(6), True, bending)(u)
+        _, c_b = _pair_contacts(R1, R2, eta, delta_b, bending)
+        Ku = rp.make_matvec(c_b, 2, 1.0, zero_eps, jnp.ones(6), True)(u)
         uKu = float(sum(jnp.vdot(x, y) for x, y in zip(u, Ku)))
         omega_z = W[2] / R2 + W[2] / R1
         expected = float(c.c_r[0]) * omega_z**2 if bending else 0.0
         assert float(c.c_r[0]) > 0
         np.testing.assert_allclose(uKu, expected, rtol=1e-12, atol=1e-300)
     rng = np.random.default_rng(3)
-    K = rp.make_matvec(c, 2, 1.0, zero_eps, jnp.ones(6), True, True)
+    K = rp.make_matvec(c, 2, 1.0, zero_eps, jnp.ones(6), True)
     rand = lambda: rp.Unknowns(jnp.asarray(rng.normal(size=(3, 2))) * 1e-9, jnp.asarray(rng.normal(size=(3, 2))) * 1e-9,
                                jnp.asarray(rng.normal(size=6)) * 1e-9)
     a, b = rand(), rand()

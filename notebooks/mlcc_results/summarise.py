@@ -112,7 +112,8 @@ def figure(rows, path):
 
 
 if __name__ == "__main__":
-    rows = table(load())
+    runs = load()
+    rows = table(runs)
     for r in rows:
         print(f"{r['cell']:5s} {r['rate']:5g} K/min additive {r['additive']:g}: "
               f"{100 * r['mean']:.2f} ± {100 * r['std']:.2f} % (seeds {r['seeds']}; green {100 * r['green_mean']:.2f} %; "
@@ -121,7 +122,7 @@ if __name__ == "__main__":
         print(f"additive {d['additive']:g} - none at {d['rate']:g} K/min, seeds {d['seeds']}: "
               f"{100 * d['mean']:+.2f} ± {100 * d['std']:.2f} points (t = {d['t']:.2f}; "
               f"differences {[round(100 * v, 2) for v in d['differences']]})")
-    for r in sorted((r for r in load() if r["cell"] == "bt" and r["rate"] == 5.0), key=lambda r: (r["additive"], r["seed"])):
+    for r in sorted((r for r in runs if r["cell"] == "bt" and r["rate"] == 5.0), key=lambda r: (r["additive"], r["seed"])):
         u = film_uncovered(r)
         if u is not None:
             print(f"seed {r['seed']} additive {r['additive']:g}: Ni discontinuity {100 * r['discontinuity']:.2f} %, "
