@@ -41,7 +41,8 @@ Ni (material 0, pair 0-0 is the engine's reference mechanism)
   2-diameter film densified only 0.31 -> 0.35 by 1150 degC and the discontinuity hardly
   depended on the heating rate.
 
-BaTiO3 additive (material 1, explicit nanoparticles inside the film)
+BaTiO3 additive as explicit particles (material 1 inside the film; the sweep's
+  ``additive_model = "particles"``)
   Its own Arrhenius law with a higher activation energy than Ni, but floored for the solver:
   Delta_b(BT-BT) / Delta_b(Ni) = ``additive_ratio_floor`` (1e-2) at ``T_floor_C`` (700 degC) and
   ``additive_ratio_hot`` (0.1) at 1150 degC, i.e. Q_b(BT-BT) = Q_Ni + 59 kJ/mol = 174 kJ/mol
@@ -49,6 +50,24 @@ BaTiO3 additive (material 1, explicit nanoparticles inside the film)
   tractable for CG; the floor keeps the ratio >= 1e-2 over the whole run). Ni-BT contacts:
   gamma_s = 0.5 J/m^2 (weak hetero-interface), psi = 150 deg, Delta_b the geometric mean of the
   Ni-Ni and BT-BT laws (the default mixing rule). gamma_s(BT-BT) = 1.0 J/m^2, psi = 140 deg.
+
+BaTiO3 additive below the particle scale (``neck_additive_volume_fraction``; the sweep's
+  ``[packing] additive_model = "neck"``, its default)
+  Real additives are ~50 nm, five times smaller than the Ni particles, and cannot be resolved
+  (the time to a neck scales as R^4; see Sizes below). The seed's mechanism is that they retard
+  Ni sintering while BT does not sinter: nanoparticles caught in a Ni-Ni grain boundary block
+  grain-boundary diffusion there. The model, with no fitted number:
+  - area fraction of a Ni-Ni grain boundary occupied by BT = the additive's volume fraction f of
+    the Ni-layer solids (Delesse's principle for a random dispersion: A_A = V_V; the standard
+    no-segregation estimate of Zener-pinning analyses; segregation to the boundaries would give
+    more);
+  - the grain-boundary diffusion flux around those non-diffusing discs: the two-dimensional
+    Maxwell(-Garnett) effective diffusivity of a plane with insulating circular inclusions,
+    D_eff / D = (1 - f) / (1 + f) (:func:`neck_additive_factor`; 0.818 at f = 0.1);
+  - hence Delta_b(Ni-Ni) -> Delta_b(Ni-Ni) (1 - f) / (1 + f), at every temperature: the inclusions
+    are taken as inert over the whole ramp, as BT hardly sinters below 1150 degC (its free
+    shrinkage at 1150 degC is 1.6 % at 5 K/min in :class:`BTShrinkage`). The sintering force and
+    the packing are unchanged (the nanoparticles sit in the pore space of the Ni packing).
 
 Consequence (PHYSICS.md section 2): with the BT kinematics as a function of time, the Ni film's
 configuration depends on Theta_Ni and on the path eps_BT(Theta_Ni). On a ramp, a given Theta_Ni is
@@ -62,8 +81,8 @@ Numerics: neck moments on (``StepOptions(neck_bending=True)``, the sweep default
   chattered at 0.0016 s (seed 4 at 754 degC). With the moments both run at ~1 s steps.
 
 Sizes (:func:`default_distributions`): Ni radius lognormal, median 0.28 µm, sigma 0.2,
-truncated 0.18-0.42 µm; BT additive median radius 0.2 µm (sigma 0.1; real additives are ~50 nm,
-which would multiply the particle count by ~60). With 0.12 µm additive particles (N = 542 for
+truncated 0.18-0.42 µm; explicit BT additive particles median radius 0.2 µm (sigma 0.1; real
+additives are ~50 nm, which would multiply the particle count by ~60: hence the sub-grid model). With 0.12 µm additive particles (N = 542 for
 the 5 µm film) a 5 K/min run had not reached its first neighbour-list rebuild after 20 min:
 the time to a given neck scales as R^4, so the smallest contacts set the step.
 """
@@ -96,6 +115,19 @@ def nickel(delta_D0b: float = NI_DELTA_D0B_EFFECTIVE) -> Material:
     """Ni with the handbook values of PHYSICS.md section 1 and an (effective) prefactor."""
     return Material("Ni", NICKEL.gamma_s, float(delta_D0b), NICKEL.Q_b, NICKEL.psi_deg, NICKEL.omega,
                     NICKEL.density_kg_m3)
+
+
+def neck_additive_factor(volume_fraction: float) -> float:
+    """Delta_b(Ni-Ni) multiplier of sub-grid BaTiO3 nanoparticles at volume fraction f of the solids.
+
+    (1 - f) / (1 + f): the 2-D Maxwell-Garnett effective diffusivity of a grain-boundary plane
+    whose area fraction f (Delesse, A_A = V_V) is occupied by non-diffusing circular inclusions
+    (module docstring). f must be in [0, 0.5).
+    """
+    f = float(volume_fraction)
+    if not (np.isfinite(f) and 0.0 <= f < 0.5):
+        raise InputError("neck_additive_volume_fraction", f, "must be in [0, 0.5) (a fraction, not percent)")
+    return (1.0 - f) / (1.0 + f)
 
 
 def _ramp_theta(Q, T_end_K, rate_K_s, T0_K=300.0, n=4001):
@@ -155,6 +187,7 @@ class MLCCModel:
     bt_Q_b: float = BT_Q_B
     bt_eps_max: float = BT_EPS_MAX
     bt_T_half_C: float = BT_T_HALF_C
+    neck_additive_volume_fraction: float = 0.0
 
     def shrinkage(self) -> BTShrinkage:
         return BTShrinkage(self.bt_Q_b, self.bt_eps_max, self.bt_T_half_C)
@@ -165,7 +198,11 @@ class MLCCModel:
         return NICKEL.Q_b + R_GAS * np.log(self.additive_ratio_hot / self.additive_ratio_floor) / (1 / T1 - 1 / T2)
 
     def params(self):
-        """:class:`SinterParams` with (2, 2) pair leaves: 0 = Ni, 1 = BaTiO3 additive."""
+        """:class:`SinterParams` with (2, 2) pair leaves: 0 = Ni, 1 = BaTiO3 additive.
+
+        Pair 0-0 carries the sub-grid additive factor (:func:`neck_additive_factor`); the pairs
+        with explicit additive particles (0-1, 1-1) keep the bare Ni law in their mixing.
+        """
         for name in ("ni_delta_D0b", "additive_ratio_floor", "additive_ratio_hot", "bt_gamma_s", "ni_bt_gamma_s"):
             v = float(getattr(self, name))
             if not (np.isfinite(v) and v > 0):
@@ -181,7 +218,9 @@ class MLCCModel:
         # ln ratio(T) = ln r_ref - (Q_bt - Q_ni)/R (1/T - 1/T_ref); ratio(T1) = floor
         ln_r_ref = np.log(self.additive_ratio_floor) + (Q_bt - ni.Q_b) / R_GAS * (1 / T1 - 1 / Tr)
         L_bt = L_ni + ln_r_ref
+        L_nini = L_ni + float(np.log(neck_additive_factor(self.neck_additive_volume_fraction)))
         return params_from_materials([ni, ni], Tr, eta=self.eta, pair_overrides={
+            (0, 0): {"log_delta_ref": L_nini},
             (1, 1): {"gamma_s": self.bt_gamma_s, "psi": np.deg2rad(140.0), "log_delta_ref": L_bt, "Q_b": Q_bt},
             (0, 1): {"gamma_s": self.ni_bt_gamma_s, "psi": np.deg2rad(self.ni_bt_psi_deg),
                      "log_delta_ref": 0.5 * (L_ni + L_bt), "Q_b": 0.5 * (ni.Q_b + Q_bt)}})

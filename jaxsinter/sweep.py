@@ -10,14 +10,18 @@ the same packing parameters but different seeds draw slightly different particle
 they are equalised (``equalise_seeds``, default on) by removing the film particles
 farthest from the film mid-plane (outermost surface particles) of the larger ones, so
 that a heating-rate sweep over several seeds is a single batch. Variants that change the
-packing composition (additive, thickness) differ in particle count by more and form their
-own batch (the engine needs equal N within a batch).
+packing composition (explicit additive particles, thickness) differ in particle count by more
+and form their own batch (the engine needs equal N within a batch); the default sub-grid
+additive changes only the Ni-Ni parameters, so its variants share the packing and the batch.
 
 Config sections (all optional; defaults in ``DEFAULT_CONFIG``)::
 
-    [packing]   seed, ni_thickness (Ni diameters), bt_additive (volume fraction of the film),
-                lateral_size_um, relative_density, additive_radius_um (median, µm)
-                (jaxsinter.mlcc.make_film)
+    [packing]   seed, ni_thickness (Ni diameters), bt_additive (BT volume fraction of the Ni-layer
+                solids), additive_model ("neck", default: sub-grid nanoparticles at the Ni-Ni
+                grain boundaries, Delta_b(Ni-Ni) times jaxsinter.mlcc.neck_additive_factor, the
+                film is the one without additive; "particles": explicit additive particles of
+                median radius additive_radius_um (µm) in the film), lateral_size_um,
+                relative_density (jaxsinter.mlcc.make_film)
     [schedule]  heating_rate (K/min), T_start_C, T_end_C, hold_s
     [model]     cell ("bt" | "rigid" | "free", jaxsinter.mlcc.film_cell), any field of MLCCModel
     [numerics]  max_delta_fraction, chunk_steps, cg_tol, cg_fixed_iterations, max_steps,
@@ -56,7 +60,7 @@ from .sweep_file import RESULT_NAMES, SweepFile, check_target
 
 DEFAULT_CONFIG = {
     "packing": dict(seed=0, ni_thickness=3.0, bt_additive=0.0, lateral_size_um=5.0, relative_density=0.6,
-                    additive_radius_um=0.2),
+                    additive_radius_um=0.2, additive_model="neck"),
     "schedule": dict(heating_rate=10.0, T_start_C=700.0, T_end_C=1150.0, hold_s=0.0),
     "model": dict(cell="bt"),
     "numerics": dict(max_delta_fraction=0.05, chunk_steps=100, cg_tol=1e-6, cg_fixed_iterations=0,
@@ -66,12 +70,32 @@ ALIASES = {"bt_additive_volume_fraction": "bt_additive", "ni_thickness_diameters
            "rate": "heating_rate"}
 PACKING_KEYS = ("seed", "ni_thickness", "bt_additive", "lateral_size_um", "relative_density", "additive_radius_um")
 MODEL_EXTRA = {"cell"}
+ADDITIVE_MODELS = ("neck", "particles")
+# set from [packing] bt_additive when additive_model = "neck", not a [model] key
+_FROM_PACKING = {"neck_additive_volume_fraction"}
 
 
 def _model_fields():
     from .mlcc import MLCCModel
 
-    return [f.name for f in dataclasses.fields(MLCCModel)]
+    return [f.name for f in dataclasses.fields(MLCCModel) if f.name not in _FROM_PACKING]
+
+
+def _check_additive_model(c: dict) -> str:
+    m = c["packing"]["additive_model"]
+    if m not in ADDITIVE_MODELS:
+        raise InputError("config[packing].additive_model", m, f"use one of {list(ADDITIVE_MODELS)}")
+    return m
+
+
+def _film_additive(c: dict) -> float:
+    """Volume fraction of explicit additive particles in the film (0 for the sub-grid model)."""
+    return float(c["packing"]["bt_additive"]) if _check_additive_model(c) == "particles" else 0.0
+
+
+def _neck_additive(c: dict) -> float:
+    """Volume fraction of sub-grid additive at the Ni-Ni necks (0 for explicit particles)."""
+    return float(c["packing"]["bt_additive"]) if _check_additive_model(c) == "neck" else 0.0
 
 
 def load_config(path_or_dict=None) -> dict:
@@ -103,6 +127,7 @@ def load_config(path_or_dict=None) -> dict:
             if not ok:
                 raise InputError(f"config[{sec}].{k}", v, "unknown key")
             cfg[sec][k] = v
+    _check_additive_model(cfg)
     return cfg
 
 
@@ -173,7 +198,8 @@ def build_variants(cfg: dict, vary: dict, seeds: int = 1) -> list[Variant]:
 
 
 def _packing_key(c):
-    return tuple((k, float(c["packing"][k])) for k in PACKING_KEYS)
+    """The values that make the film: the sub-grid additive does not change it."""
+    return tuple((k, _film_additive(c) if k == "bt_additive" else float(c["packing"][k])) for k in PACKING_KEYS)
 
 
 def make_packing(c, n_target=None):
@@ -181,7 +207,7 @@ def make_packing(c, n_target=None):
 
     p = c["packing"]
     return make_film(seed=int(p["seed"]), ni_thickness_diameters=float(p["ni_thickness"]),
-                     bt_additive=float(p["bt_additive"]), lateral_size_um=float(p["lateral_size_um"]),
+                     bt_additive=_film_additive(c), lateral_size_um=float(p["lateral_size_um"]),
                      relative_density=float(p["relative_density"]), n_target=n_target,
                      additive_median_radius_um=float(p["additive_radius_um"]))
 
@@ -274,7 +300,8 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
     for v in variants:
         c = v.config
         packs.append(cache[_packing_key(c)][0])
-        m = MLCCModel(**{k: float(x) for k, x in c["model"].items() if k in model_names})
+        m = MLCCModel(**{k: float(x) for k, x in c["model"].items() if k in model_names},
+                      neck_additive_volume_fraction=_neck_additive(c))
         models.append(m)
         params.append(m.params())
         s = c["schedule"]

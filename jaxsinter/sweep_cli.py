@@ -18,7 +18,9 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="jaxsinter sweep", description="MLCC electrode sweep (batched variants).")
     ap.add_argument("config", help="base TOML config (sections packing, schedule, model, numerics)")
     ap.add_argument("--vary", action="append", default=[], metavar="NAME=V1,V2,...",
-                    help="parameter to vary (repeatable), e.g. heating_rate=5,10,20,50 or bt_additive=0,0.1")
+                    help="parameter to vary (repeatable), e.g. heating_rate=5,10,20,50 or bt_additive=0,0.1 "
+                         "(BT volume fraction of the Ni-layer solids; sub-grid at the Ni-Ni necks unless "
+                         "[packing] additive_model = \"particles\")")
     ap.add_argument("--seeds", type=int, default=1, help="packing seeds per variant (default 1)")
     ap.add_argument("--out", required=True, help="output HDF5 file")
     ap.add_argument("--plot", default=None, help="write the discontinuity figure to this PNG")

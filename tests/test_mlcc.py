@@ -131,3 +131,100 @@ def test_constrained_film_opens_discontinuities_free_film_closes_them(tmp_path):
     save_packing(tmp_path / "film.h5", bt.final_packing)
     d_saved = discontinuity(load_packing(tmp_path / "film.h5"), "Ni", pixel_size_m=pix)
     assert d_saved.discontinuity == d_bt.discontinuity
+
+
+def _effective_diffusivity_with_a_disc(n: int, f: float) -> tuple[float, float]:
+    """Finite-volume solve of div(D grad c) = 0 on a periodic n x n unit cell holding one
+    non-diffusing disc of area fraction ~f (D = 1 outside, 1e-9 inside; harmonic face means),
+    with a unit mean gradient in x. Returns (D_eff, the disc's pixel area fraction)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spl
+
+    h = 1.0 / n
+    xc = (np.arange(n) + 0.5) * h - 0.5
+    X, Y = np.meshgrid(xc, xc, indexing="ij")
+    disc = X**2 + Y**2 < f / np.pi
+    D = np.where(disc, 1e-9, 1.0)
+    idx = np.arange(n * n).reshape(n, n)
+    # face conductances to the +x and +y neighbours (periodic)
+    kx = 2 * D * np.roll(D, -1, 0) / (D + np.roll(D, -1, 0))
+    ky = 2 * D * np.roll(D, -1, 1) / (D + np.roll(D, -1, 1))
+    # c = -x + u with u periodic: the jump of -x across the +x face of the last column is +1
+    rows, cols, vals = [], [], []
+    b = np.zeros((n, n))
+    for k, nb in ((kx, np.roll(idx, -1, 0)), (ky, np.roll(idx, -1, 1))):
+        rows += [idx.ravel(), idx.ravel(), nb.ravel(), nb.ravel()]
+        cols += [idx.ravel(), nb.ravel(), nb.ravel(), idx.ravel()]
+        vals += [k.ravel(), -k.ravel(), k.ravel(), -k.ravel()]
+    A = sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n * n, n * n))
+    # flux of the imposed field -x through the x faces: k * h (per unit gradient), into b
+    b -= kx * h
+    b += np.roll(kx, 1, 0) * h
+    A = A + sp.identity(n * n) * 1e-12  # fixes the additive constant
+    u = spl.spsolve(A.tocsc(), b.ravel()).reshape(n, n)
+    c = u - X
+    # mean flux in x through the faces between columns, per unit mean gradient (1 / length)
+    dc = np.roll(c, -1, 0) - c
+    dc[-1, :] -= 1.0  # periodic jump of -x across the wrap face
+    flux = -(kx * dc / h).mean()
+    return float(flux), float(disc.mean())
+
+
+def test_neck_additive_factor_is_the_diffusivity_of_a_plane_with_non_diffusing_discs():
+    """(1 - f)/(1 + f) against a finite-volume solve of grain-boundary diffusion around a disc
+    (square array; Rayleigh's correction to Maxwell-Garnett is O(f^4), 3e-5 at f = 0.1).
+    The staircased disc costs < 1 % at 160 cells (measured 0.40 % and 0.54 %, halving with the
+    cell size: 0.71, 0.40, 0.19 % at f = 0.1 on 80, 160, 320 cells); tolerance 2 %, against the
+    10 % gap to the blocked-area-only estimate 1 - f."""
+    for f in (0.1, 0.2):
+        d_eff, f_pix = _effective_diffusivity_with_a_disc(160, f)
+        assert d_eff == pytest.approx(mlcc.neck_additive_factor(f_pix), rel=2e-2)
+        assert d_eff < 1.0 - f_pix  # more than the blocked area alone: the flux goes around
+    assert mlcc.neck_additive_factor(0.0) == 1.0
+    for bad in (-0.1, 0.5, 10.0, float("nan")):
+        with pytest.raises(InputError, match="neck_additive_volume_fraction"):
+            mlcc.neck_additive_factor(bad)
+    with pytest.raises(InputError, match="neck_additive_volume_fraction"):
+        mlcc.mlcc_params(neck_additive_volume_fraction=10.0)  # percent given for a fraction
+
+
+def test_neck_additive_scales_the_ni_ni_law_only():
+    base, add = mlcc.MLCCModel().params(), mlcc.MLCCModel(neck_additive_volume_fraction=0.1).params()
+    L0, L1 = np.asarray(base.pair.log_delta_ref), np.asarray(add.pair.log_delta_ref)
+    assert np.exp(L1[0, 0] - L0[0, 0]) == pytest.approx(0.9 / 1.1, rel=1e-12)
+    assert np.array_equal(L1[0, 1], L0[0, 1]) and np.array_equal(L1[1, 1], L0[1, 1])
+    for a, b in zip(base.pair[:1] + base.pair[2:], add.pair[:1] + add.pair[2:]):
+        assert np.array_equal(np.asarray(a), np.asarray(b))  # gamma_s, Q_b, psi, eta unchanged
+
+
+def test_neck_additive_film_is_the_bare_film_on_a_stretched_time_axis():
+    """Every viscous term of the contact law is proportional to 1/Delta_b and the sintering force
+    does not depend on it, so, isothermal in a stress-free cell, the film with the sub-grid
+    additive at time t is the film without it at time k t, k = neck_additive_factor(f)."""
+    import jax
+    import jax.numpy as jnp
+
+    from jaxsinter.engine import StepOptions
+    from jaxsinter.schedule import from_segments
+    from jaxsinter.simulate import StopCondition, simulate_batch
+
+    jax.config.update("jax_enable_x64", True)
+    pk = mlcc.make_film(seed=0, lateral_size_um=3.5)
+    f = 0.1
+    k = mlcc.neck_additive_factor(f)
+    t_hold = 4000.0
+    opts = StepOptions(max_delta_fraction=0.1, chunk_steps=15, cg_tol=1e-12, neck_bending=True)
+    runs = []
+    for frac, hold in ((f, t_hold), (0.0, k * t_hold)):
+        sc = from_segments(1373.15, [{"hold_s": hold}])
+        m = mlcc.MLCCModel(neck_additive_volume_fraction=frac)
+        runs.append(simulate_batch([pk], [m.params()], [sc], [mlcc.film_cell("free")], StopCondition(max_steps=30),
+                                   opts, dtype=jnp.float64)[0])
+    a, b = runs
+    assert a.n_steps == b.n_steps == 30
+    move = np.abs(b.final_packing.positions_m - pk.positions_m).max()
+    assert move > 1e-3 * pk.radii_m.min()  # the film has moved, so the comparison means something
+    ta, tb = a.observables["time_s"], b.observables["time_s"]
+    assert np.allclose(tb, k * ta, rtol=1e-9, atol=0)
+    assert np.abs(a.final_packing.positions_m - b.final_packing.positions_m).max() < 1e-9 * move + 1e-18
+    assert np.allclose(a.final_packing.cell_m, b.final_packing.cell_m, rtol=1e-11, atol=0)

@@ -38,6 +38,30 @@ def test_parse_and_build_variants():
         sweep.load_config({"schedule": {"heating_rat": 5}})
 
 
+def test_sub_grid_additive_variants_share_the_film_and_one_batch():
+    """additive_model "neck" (default): bt_additive changes the Ni-Ni law, not the packing, so an
+    additive sweep is one batch; "particles" puts BT particles in the film."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    cfg = sweep.load_config({**SMALL_CFG, "numerics": {**SMALL_CFG["numerics"], "max_steps": 10}})
+    assert cfg["packing"]["additive_model"] == "neck"
+    explicit = sweep.load_config({**SMALL_CFG, "packing": {**SMALL_CFG["packing"], "additive_model": "particles"}})
+    film_keys = [{sweep._packing_key(x.config) for x in sweep.build_variants(c, {"bt_additive": [0.0, 0.1]})}
+                 for c in (cfg, explicit)]
+    assert len(film_keys[0]) == 1 and len(film_keys[1]) == 2  # one film for "neck", two for "particles"
+    res = sweep.run_sweep(cfg, {"bt_additive": [0.0, 0.1]}, batch=True, shard=False, track=False)
+    assert res.n_batches == 1 and list(res.n_steps) == [10, 10]
+    assert not any(np.any(p.materials == 1) for p in res.final_packings)
+    r0, r1 = res._results
+    # the slower Ni-Ni law takes longer steps (the step follows the neck growth per step)
+    assert r1.observables["time_s"][-1] > 1.05 * r0.observables["time_s"][-1]
+    with pytest.raises(InputError, match="additive_model"):
+        sweep.load_config({"packing": {"additive_model": "nanoparticles"}})
+    with pytest.raises(InputError):
+        sweep.load_config({"model": {"neck_additive_volume_fraction": 0.1}})  # set by [packing] bt_additive
+
+
 def test_default_config_file_loads():
     cfg = sweep.load_config(os.path.join(os.path.dirname(__file__), "..", "data_synthetic", "mlcc_sweep.toml"))
     assert cfg["model"]["cell"] == "bt"

@@ -1,8 +1,12 @@
 """One MLCC film run (700 -> 1150 degC ramp), as used for the results in this folder.
 
     python run_variant.py SEED HEATING_RATE_K_PER_MIN {bt|free} BT_ADDITIVE [N_TARGET] [--out DIR]
+                          [--additive-model {particles|neck}]
 
-Writes DIR/s{seed}_r{rate}_{cell}_a{additive}.json (green and final discontinuity, holes, film
+Writes DIR/s{seed}_r{rate}_{cell}_a{additive}.json (explicit additive particles, "particles",
+the default here for the runs made before the sub-grid model) or ..._n{additive}.json (sub-grid
+additive at the Ni-Ni necks, "neck": the film is the one without additive, Ni-Ni Delta_b times
+jaxsinter.mlcc.neck_additive_factor) (green and final discontinuity, holes, film
 slab densities, steps, wall time) and the final packing (.h5). Model: jaxsinter.mlcc defaults;
 max_delta_fraction 0.1 (the 50 K/min seed-0 run gives 2.633 % at 0.1 and 2.63 % at 0.05).
 N_TARGET trims the film to that many particles (outermost first), as `jaxsinter sweep` does to
@@ -30,10 +34,12 @@ ap.add_argument("cell", choices=["bt", "free"])
 ap.add_argument("additive", type=float, help="BT additive volume fraction of the film")
 ap.add_argument("n_target", type=int, nargs="?", default=None)
 ap.add_argument("--out", default=".")
+ap.add_argument("--additive-model", choices=["particles", "neck"], default="particles")
 a = ap.parse_args()
 
-pk = mlcc.make_film(seed=a.seed, bt_additive=a.additive, n_target=a.n_target)
-m = mlcc.MLCCModel()
+neck = a.additive_model == "neck"
+pk = mlcc.make_film(seed=a.seed, bt_additive=0.0 if neck else a.additive, n_target=a.n_target)
+m = mlcc.MLCCModel(neck_additive_volume_fraction=a.additive if neck else 0.0)
 sc = mlcc.mlcc_schedule(a.rate)
 pix = 0.125 * pk.radii_m[pk.materials == 0].min()
 d0 = discontinuity(pk, "Ni", pixel_size_m=pix).discontinuity
@@ -49,10 +55,10 @@ tracker = DiscontinuityTracker([pk], chain=progress, pixel_size_m=pix)
 r = simulate_batch([pk], [m.params()], [sc], [mlcc.film_cell(a.cell, sc, m)], StopCondition(),
                    StepOptions(max_delta_fraction=0.1, chunk_steps=500, neck_bending=True), on_chunk=tracker)[0]
 d = discontinuity(r.final_packing, "Ni", pixel_size_m=pix)
-tag = f"s{a.seed}_r{a.rate:g}_{a.cell}_a{a.additive:g}"
+tag = f"s{a.seed}_r{a.rate:g}_{a.cell}_{'n' if neck else 'a'}{a.additive:g}"
 os.makedirs(a.out, exist_ok=True)
 save_packing(os.path.join(a.out, f"{tag}.h5"), r.final_packing)
-out = dict(seed=a.seed, rate=a.rate, cell=a.cell, additive=a.additive, n=pk.n, green=d0,
+out = dict(seed=a.seed, rate=a.rate, cell=a.cell, additive=a.additive, additive_model=a.additive_model, n=pk.n, green=d0,
            discontinuity=d.discontinuity, n_holes=d.n_holes, hole_areas_um2=(d.hole_areas_m2 * 1e12).tolist(),
            film_density0=mlcc.film_density(pk), film_density=mlcc.film_density(r.final_packing),
            steps=r.n_steps, wall_s=time.time() - t0)

@@ -2,7 +2,10 @@
 
     python summarise.py            # prints the table, writes discontinuity.png
 
-Mean +- standard deviation (ddof = 1) over packing seeds, per (cell, heating rate, additive).
+Mean +- standard deviation (ddof = 1) over packing seeds, per (cell, heating rate, additive,
+additive model). Additive model: "particles" (explicit 0.2 µm BT particles in the film, files
+..._a{f}) or "neck" (sub-grid nanoparticles at the Ni-Ni necks, files ..._n{f}); runs without
+additive are "none".
 """
 import glob
 import json
@@ -14,19 +17,26 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 
 
 def load(folder=HERE):
-    return [json.load(open(f)) for f in sorted(glob.glob(os.path.join(folder, "s*_r*_*.json")))]
+    runs = [json.load(open(f)) for f in sorted(glob.glob(os.path.join(folder, "s*_r*_*.json")))]
+    for r in runs:  # runs made before the sub-grid model had explicit particles
+        r["additive_model"] = "none" if r["additive"] == 0 else r.get("additive_model", "particles")
+    return runs
+
+
+def _tag(r):
+    return f"s{r['seed']}_r{r['rate']:g}_{r['cell']}_{'n' if r['additive_model'] == 'neck' else 'a'}{r['additive']:g}"
 
 
 def table(runs):
     groups = {}
     for r in runs:
-        groups.setdefault((r["cell"], r["rate"], r["additive"]), []).append(r)
+        groups.setdefault((r["cell"], r["rate"], r["additive"], r["additive_model"]), []).append(r)
     rows = []
-    for (cell, rate, add), rs in sorted(groups.items()):
+    for (cell, rate, add, model), rs in sorted(groups.items()):
         rs = sorted(rs, key=lambda r: r["seed"])  # values[k] belongs to seeds[k]
         d = np.array([r["discontinuity"] for r in rs])
         g = np.array([r["green"] for r in rs])
-        rows.append(dict(cell=cell, rate=rate, additive=add, seeds=[r["seed"] for r in rs], n=len(rs),
+        rows.append(dict(cell=cell, rate=rate, additive=add, additive_model=model, seeds=[r["seed"] for r in rs], n=len(rs),
                          mean=float(d.mean()), std=float(d.std(ddof=1)) if d.size > 1 else 0.0,
                          green_mean=float(g.mean()), values=d.tolist()))
     return rows
@@ -41,7 +51,8 @@ def restrict(row, seeds):
 
 def paired_additive(rows):
     """Additive minus no-additive discontinuity on the seeds run both ways, per constrained rate:
-    dict(rate, additive, seeds, differences, mean, std (ddof 1), t = mean / (std / sqrt(n)))."""
+    dict(rate, additive, additive_model, seeds, differences, mean, std (ddof 1),
+    t = mean / (std / sqrt(n)), n_lower = seeds on which the additive lowers it)."""
     out = []
     for r in [r for r in rows if r["cell"] == "bt" and r["additive"] > 0]:
         same = [p for p in rows if p["cell"] == "bt" and p["additive"] == 0 and p["rate"] == r["rate"]]
@@ -53,15 +64,16 @@ def paired_additive(rows):
         if diff.size < 2:
             continue
         sd_ = float(diff.std(ddof=1))
-        out.append(dict(rate=r["rate"], additive=r["additive"], seeds=seeds, differences=diff.tolist(),
-                        mean=float(diff.mean()), std=sd_, t=float(diff.mean() / (sd_ / np.sqrt(diff.size)))))
+        out.append(dict(rate=r["rate"], additive=r["additive"], additive_model=r["additive_model"], seeds=seeds,
+                        differences=diff.tolist(), mean=float(diff.mean()), std=sd_,
+                        t=float(diff.mean() / (sd_ / np.sqrt(diff.size))), n_lower=int((diff < 0).sum())))
     return out
 
 
 def film_uncovered(run, folder=HERE):
     """1 - coverage of the electrode plane by every film particle (Ni and BT additive) of the
     run's final packing (its .h5), same pixel as the Ni discontinuity; None without the file."""
-    path = os.path.join(folder, f"s{run['seed']}_r{run['rate']:g}_{run['cell']}_a{run['additive']:g}.h5")
+    path = os.path.join(folder, _tag(run) + ".h5")
     if not os.path.exists(path):
         return None
     from jaxsinter.discontinuity import discontinuity_from_arrays
@@ -81,19 +93,25 @@ def figure(rows, path):
     import matplotlib.ticker
 
     fig, ax = plt.subplots(figsize=(5, 3.6))
-    for cell, add, mk in (("bt", 0.0, "o-"), ("bt", 0.1, "s--"), ("free", 0.0, "^:")):
-        rr = sorted([r for r in rows if r["cell"] == cell and r["additive"] == add], key=lambda r: r["rate"])
+    curves = (("bt", 0.0, "none", "o-"), ("bt", 0.1, "neck", "D-"), ("bt", 0.1, "particles", "s--"),
+              ("free", 0.0, "none", "^:"))
+    for cell, add, model, mk in curves:
+        rr = sorted([r for r in rows if r["cell"] == cell and r["additive"] == add and r["additive_model"] == model],
+                    key=lambda r: r["rate"])
         if rr:
             # one curve = one set of seeds: those run at every rate of the curve
             common = sorted(set.intersection(*[set(r["seeds"]) for r in rr]))
             rr = [restrict(r, common) for r in rr]
-            label = {"bt": "constrained (BT shrinkage)", "free": "free film"}[cell] + (f", {add:g} BT additive" if add else "")
+            what = {"neck": "at the necks (sub-grid)", "particles": "as 0.2 µm particles"}.get(model, "")
+            label = {"bt": "constrained", "free": "free film"}[cell] + (f", {add:g} BT additive {what}" if add else "")
             ax.errorbar([r["rate"] for r in rr], [100 * r["mean"] for r in rr], yerr=[100 * r["std"] for r in rr],
                         fmt=mk, capsize=3, label=f"{label} (n={rr[0]['n']})")
     # the additive runs against the runs without additive on the same seeds (paired comparison)
+    drawn = set()
     for r in [r for r in rows if r["cell"] == "bt" and r["additive"] > 0]:
         same = [p for p in rows if p["cell"] == "bt" and p["additive"] == 0 and p["rate"] == r["rate"]]
-        if same:
+        if same and (r["rate"], tuple(r["seeds"])) not in drawn:
+            drawn.add((r["rate"], tuple(r["seeds"])))
             vals = [v for sd, v in zip(same[0]["seeds"], same[0]["values"]) if sd in r["seeds"]]
             if vals:
                 ax.plot([r["rate"] * 1.08], [100 * np.mean(vals)], "o", mfc="none", color="C0",
@@ -115,16 +133,19 @@ if __name__ == "__main__":
     runs = load()
     rows = table(runs)
     for r in rows:
-        print(f"{r['cell']:5s} {r['rate']:5g} K/min additive {r['additive']:g}: "
+        print(f"{r['cell']:5s} {r['rate']:5g} K/min additive {r['additive']:g} ({r['additive_model']}): "
               f"{100 * r['mean']:.2f} ± {100 * r['std']:.2f} % (seeds {r['seeds']}; green {100 * r['green_mean']:.2f} %; "
               f"values {[round(100 * v, 2) for v in r['values']]})")
     for d in paired_additive(rows):
-        print(f"additive {d['additive']:g} - none at {d['rate']:g} K/min, seeds {d['seeds']}: "
-              f"{100 * d['mean']:+.2f} ± {100 * d['std']:.2f} points (t = {d['t']:.2f}; "
+        print(f"additive {d['additive']:g} ({d['additive_model']}) - none at {d['rate']:g} K/min, seeds {d['seeds']}: "
+              f"{100 * d['mean']:+.2f} ± {100 * d['std']:.2f} points (t = {d['t']:.2f}; lower on {d['n_lower']}/"
+              f"{len(d['seeds'])}; "
               f"differences {[round(100 * v, 2) for v in d['differences']]})")
-    for r in sorted((r for r in runs if r["cell"] == "bt" and r["rate"] == 5.0), key=lambda r: (r["additive"], r["seed"])):
+    # explicit additive particles cover part of the plane with BT; the sub-grid additive does not
+    for r in sorted((r for r in runs if r["cell"] == "bt" and r["rate"] == 5.0 and r["additive_model"] != "neck"),
+                    key=lambda r: (r["additive"], r["seed"])):
         u = film_uncovered(r)
         if u is not None:
-            print(f"seed {r['seed']} additive {r['additive']:g}: Ni discontinuity {100 * r['discontinuity']:.2f} %, "
+            print(f"seed {r['seed']} additive {r['additive']:g} ({r['additive_model']}): Ni discontinuity {100 * r['discontinuity']:.2f} %, "
                   f"plane uncovered by the whole film (Ni + additive) {100 * u:.2f} %")
     figure(rows, os.path.join(HERE, "discontinuity.png"))
