@@ -95,6 +95,7 @@ def figure(rows, path):
     fig, ax = plt.subplots(figsize=(5, 3.6))
     curves = (("bt", 0.0, "none", "o-"), ("bt", 0.1, "neck", "D-"), ("bt", 0.1, "particles", "s--"),
               ("free", 0.0, "none", "^:"))
+    drawn = set()  # (rate, seeds) whose no-additive mean is on the figure
     for cell, add, model, mk in curves:
         rr = sorted([r for r in rows if r["cell"] == cell and r["additive"] == add and r["additive_model"] == model],
                     key=lambda r: r["rate"])
@@ -102,12 +103,13 @@ def figure(rows, path):
             # one curve = one set of seeds: those run at every rate of the curve
             common = sorted(set.intersection(*[set(r["seeds"]) for r in rr]))
             rr = [restrict(r, common) for r in rr]
+            if cell == "bt" and add == 0:
+                drawn |= {(r["rate"], tuple(common)) for r in rr}
             what = {"neck": "at the necks (sub-grid)", "particles": "as 0.2 µm particles"}.get(model, "")
             label = {"bt": "constrained", "free": "free film"}[cell] + (f", {add:g} BT additive {what}" if add else "")
             ax.errorbar([r["rate"] for r in rr], [100 * r["mean"] for r in rr], yerr=[100 * r["std"] for r in rr],
                         fmt=mk, capsize=3, label=f"{label} (n={rr[0]['n']})")
     # the additive runs against the runs without additive on the same seeds (paired comparison)
-    drawn = set()
     for r in [r for r in rows if r["cell"] == "bt" and r["additive"] > 0]:
         same = [p for p in rows if p["cell"] == "bt" and p["additive"] == 0 and p["rate"] == r["rate"]]
         if same and (r["rate"], tuple(r["seeds"])) not in drawn:
@@ -123,7 +125,7 @@ def figure(rows, path):
     ax.set_xlabel("heating rate to 1150 °C (K/min)")
     ax.set_ylabel("discontinuity (%)")
     ax.set_title("Ni electrode, 3 diameters (mean ± std over seeds)", fontsize=9)
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=6.5, loc="upper right")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
