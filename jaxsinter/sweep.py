@@ -24,6 +24,7 @@ Config sections (all optional; defaults in ``DEFAULT_CONFIG``)::
                 relative_density (jaxsinter.mlcc.make_film)
     [schedule]  heating_rate (K/min), T_start_C, T_end_C, hold_s
     [model]     cell ("bt" | "rigid" | "free", jaxsinter.mlcc.film_cell), any field of MLCCModel
+                but neck_additive_volume_fraction (set by bt_additive)
     [numerics]  max_delta_fraction, chunk_steps, cg_tol, cg_fixed_iterations, max_steps,
                 pixel_fraction (pixel / min Ni radius), neck_bending (default true: neck
                 bending/twisting moments, engine.StepOptions; without them additive particles
@@ -88,14 +89,11 @@ def _check_additive_model(c: dict) -> str:
     return m
 
 
-def _film_additive(c: dict) -> float:
-    """Volume fraction of explicit additive particles in the film (0 for the sub-grid model)."""
-    return float(c["packing"]["bt_additive"]) if _check_additive_model(c) == "particles" else 0.0
-
-
-def _neck_additive(c: dict) -> float:
-    """Volume fraction of sub-grid additive at the Ni-Ni necks (0 for explicit particles)."""
-    return float(c["packing"]["bt_additive"]) if _check_additive_model(c) == "neck" else 0.0
+def _additive_fractions(c: dict) -> tuple[float, float]:
+    """(volume fraction of explicit additive particles in the film, of sub-grid additive at the
+    Ni-Ni necks): ``[packing] bt_additive`` goes to one of them, by ``additive_model``."""
+    f = float(c["packing"]["bt_additive"])
+    return (f, 0.0) if _check_additive_model(c) == "particles" else (0.0, f)
 
 
 def load_config(path_or_dict=None) -> dict:
@@ -199,7 +197,8 @@ def build_variants(cfg: dict, vary: dict, seeds: int = 1) -> list[Variant]:
 
 def _packing_key(c):
     """The values that make the film: the sub-grid additive does not change it."""
-    return tuple((k, _film_additive(c) if k == "bt_additive" else float(c["packing"][k])) for k in PACKING_KEYS)
+    film = _additive_fractions(c)[0]
+    return tuple((k, film if k == "bt_additive" else float(c["packing"][k])) for k in PACKING_KEYS)
 
 
 def make_packing(c, n_target=None):
@@ -207,7 +206,7 @@ def make_packing(c, n_target=None):
 
     p = c["packing"]
     return make_film(seed=int(p["seed"]), ni_thickness_diameters=float(p["ni_thickness"]),
-                     bt_additive=_film_additive(c), lateral_size_um=float(p["lateral_size_um"]),
+                     bt_additive=_additive_fractions(c)[0], lateral_size_um=float(p["lateral_size_um"]),
                      relative_density=float(p["relative_density"]), n_target=n_target,
                      additive_median_radius_um=float(p["additive_radius_um"]))
 
@@ -301,7 +300,7 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
         c = v.config
         packs.append(cache[_packing_key(c)][0])
         m = MLCCModel(**{k: float(x) for k, x in c["model"].items() if k in model_names},
-                      neck_additive_volume_fraction=_neck_additive(c))
+                      neck_additive_volume_fraction=_additive_fractions(c)[1])
         models.append(m)
         params.append(m.params())
         s = c["schedule"]
