@@ -503,6 +503,11 @@ def merge_sweeps(datas) -> dict:
     datas = list(datas)
     if not datas:
         raise InputError("sweeps", 0, "nothing to merge")
+    # files written before additive_model existed had explicit additive particles
+    models = {d["config"]["packing"].get("additive_model", "particles") for d in datas}
+    if len(models) > 1:
+        raise InputError("merge: config[packing].additive_model", sorted(models),
+                         "sweeps of different additive models would share one bt_additive axis")
     names = []
     for d in datas:
         names += [n for n in d["vary"] if n not in names]

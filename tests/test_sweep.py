@@ -143,6 +143,9 @@ def test_merge_sweeps_fills_unvaried_names_from_the_base_config():
     assert list(m2["variants"]["heating_rate"]) == [5.0, 10.0]  # the default config's rate
     with pytest.raises(InputError):
         sweep.merge_sweeps([])
+    explicit = sweep.load_config({"packing": {"bt_additive": 0.1, "additive_model": "particles"}})
+    with pytest.raises(InputError, match="additive_model"):
+        sweep.merge_sweeps([b, fake(b["vary"], b["variants"], [0.05], explicit)])
 
 
 # A 107-particle film, 3 chunks of 10 steps per variant (fast).
