@@ -82,8 +82,8 @@ Numerics: neck moments on (``StepOptions(neck_bending=True)``, the sweep default
 
 Sizes (:func:`default_distributions`): Ni radius lognormal, median 0.28 µm, sigma 0.2,
 truncated 0.18-0.42 µm; explicit BT additive particles median radius 0.2 µm (sigma 0.1; real
-additives are ~50 nm, which would multiply the particle count by ~60: hence the sub-grid model). With 0.12 µm additive particles (N = 542 for
-the 5 µm film) a 5 K/min run had not reached its first neighbour-list rebuild after 20 min:
+additives are ~50 nm, which would multiply the particle count by ~60: hence the sub-grid
+model). With 0.12 µm additive particles (N = 542 for the 5 µm film) a 5 K/min run had not reached its first neighbour-list rebuild after 20 min:
 the time to a given neck scales as R^4, so the smallest contacts set the step.
 """
 from __future__ import annotations
@@ -128,6 +128,21 @@ def neck_additive_factor(volume_fraction: float) -> float:
     if not (np.isfinite(f) and 0.0 <= f < 0.5):
         raise InputError("neck_additive_volume_fraction", f, "must be in [0, 0.5) (a fraction, not percent)")
     return (1.0 - f) / (1.0 + f)
+
+
+ADDITIVE_MODELS = ("neck", "particles")
+
+
+def additive_fractions(volume_fraction: float, additive_model: str,
+                       field: str = "additive_model") -> tuple[float, float]:
+    """(explicit additive particles in the film, sub-grid additive at the Ni-Ni necks): the BT
+    volume fraction of the Ni-layer solids goes to one of them, by ``additive_model``
+    ("neck": :func:`neck_additive_factor`; "particles": :func:`make_film`'s ``bt_additive``).
+    ``field`` names the setting in the error for an unknown model."""
+    if additive_model not in ADDITIVE_MODELS:
+        raise InputError(field, additive_model, f"use one of {list(ADDITIVE_MODELS)}")
+    f = float(volume_fraction)
+    return (f, 0.0) if additive_model == "particles" else (0.0, f)
 
 
 def _ramp_theta(Q, T_end_K, rate_K_s, T0_K=300.0, n=4001):

@@ -13,8 +13,8 @@ with g_c = D l_c + w_j - w_i + [n_c]x (W_i + W_j) the relative velocity of j wit
 to i at the contact (l_c = x_j - x_i through periodic images, n_c = l_c / |l_c|), and
 delta_dot_c = -g_c . n_c. The neck-moment terms (c_r bending, c_w twisting, of the relative
 rotation rate Omega_c = W_j / R_j - W_i / R_i; :mod:`jaxsinter.contact`) are present only when
-the contacts carry them (``build_contacts(..., bending=True)``); without them rolling of a particle on its neighbour dissipates nothing, and
-its resistance is eps alone. Stationarity of Phi in w is force balance on each particle, in W
+the contacts carry them (``build_contacts(..., bending=True)``); without them rolling of a
+particle on its neighbour dissipates nothing, and its resistance is eps alone. Stationarity of Phi in w is force balance on each particle, in W
 moment balance, in the free components of D zero (or prescribed) cell stress. The
 minimiser solves one sparse symmetric positive-definite system K u = b, solved here by
 block-Jacobi preconditioned conjugate gradients with a warm start, wrapped in
@@ -136,18 +136,13 @@ def _scatter_ends(v_j, v_i, c: Contacts, n_particles: int):
     return jnp.zeros(v_j.shape[:-1] + (n_particles,), v_j.dtype).at[..., ij].add(vals)
 
 
-def _scatter_pairs(f, c: Contacts, n_particles: int, sign_i: float):
-    """(3,N) sum over pairs of f at j and sign_i * f at i."""
-    return _scatter_ends(f, sign_i * f, c, n_particles)
-
-
 def contact_velocity_transpose(f, c: Contacts, n_particles: int, L_ref, rotations: bool) -> Unknowns:
     """J^T f: scatter per-contact generalised forces f (3,P) back to the unknowns."""
     f = jnp.where(c.valid, f, 0.0)
-    w = _scatter_pairs(f, c, n_particles, -1.0)
+    w = _scatter_ends(f, -f, c, n_particles)
     if rotations:
         t = -jnp.cross(c.n, f, axis=0)  # d(f . (n x W))/dW = f x n = -(n x f)
-        spin = _scatter_pairs(t, c, n_particles, 1.0)
+        spin = _scatter_ends(t, t, c, n_particles)
     else:
         spin = jnp.zeros((3, 0), f.dtype)
     e = voigt_from_matrix_sum(f @ c.l.T) / L_ref
@@ -205,11 +200,6 @@ def _inv3(A):
     return co / det
 
 
-def _pair_blocks(M, c: Contacts, n_particles: int):
-    """Sum (3,3,P) per-pair blocks onto both particles -> (3,3,N)."""
-    return _scatter_ends(M, M, c, n_particles)
-
-
 def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
     """3x3 block-Jacobi preconditioner for w and spin, dense 6x6 for the cell block."""
     eps, eps_cell = eps
@@ -224,11 +214,11 @@ def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations
         tr = (B[0, 0] + B[1, 1] + B[2, 2]) / 3.0
         return _inv3(B + jnp.maximum(eps, 1e-7 * tr) * eye)
 
-    Bw_inv = safe_inv(_pair_blocks(Cc, c, n_particles))
+    Bw_inv = safe_inv(_scatter_ends(Cc, Cc, c, n_particles))
     Bs_inv = None
     if rotations:
         Ct = jnp.where(c.valid, c.c_t * (eye - nn), 0.0)
-        Bs = _pair_blocks(Ct, c, n_particles)
+        Bs = _scatter_ends(Ct, Ct, c, n_particles)
         if c.has_moments:
             Cr = jnp.where(c.valid, c.c_r * (eye - nn) + c.c_w * nn, 0.0)
             Bs = Bs + _scatter_ends(Cr / c.R_j**2, Cr / c.R_i**2, c, n_particles)

@@ -71,7 +71,6 @@ ALIASES = {"bt_additive_volume_fraction": "bt_additive", "ni_thickness_diameters
            "rate": "heating_rate"}
 PACKING_KEYS = ("seed", "ni_thickness", "bt_additive", "lateral_size_um", "relative_density", "additive_radius_um")
 MODEL_EXTRA = {"cell"}
-ADDITIVE_MODELS = ("neck", "particles")
 # set from [packing] bt_additive when additive_model = "neck", not a [model] key
 _FROM_PACKING = {"neck_additive_volume_fraction"}
 
@@ -82,18 +81,12 @@ def _model_fields():
     return [f.name for f in dataclasses.fields(MLCCModel) if f.name not in _FROM_PACKING]
 
 
-def _check_additive_model(c: dict) -> str:
-    m = c["packing"]["additive_model"]
-    if m not in ADDITIVE_MODELS:
-        raise InputError("config[packing].additive_model", m, f"use one of {list(ADDITIVE_MODELS)}")
-    return m
-
-
 def _additive_fractions(c: dict) -> tuple[float, float]:
-    """(volume fraction of explicit additive particles in the film, of sub-grid additive at the
-    Ni-Ni necks): ``[packing] bt_additive`` goes to one of them, by ``additive_model``."""
-    f = float(c["packing"]["bt_additive"])
-    return (f, 0.0) if _check_additive_model(c) == "particles" else (0.0, f)
+    """:func:`jaxsinter.mlcc.additive_fractions` of ``[packing] bt_additive`` and ``additive_model``."""
+    from .mlcc import additive_fractions
+
+    p = c["packing"]
+    return additive_fractions(p["bt_additive"], p["additive_model"], "config[packing].additive_model")
 
 
 def load_config(path_or_dict=None) -> dict:
@@ -125,7 +118,7 @@ def load_config(path_or_dict=None) -> dict:
             if not ok:
                 raise InputError(f"config[{sec}].{k}", v, "unknown key")
             cfg[sec][k] = v
-    _check_additive_model(cfg)
+    _additive_fractions(cfg)
     return cfg
 
 

@@ -26,6 +26,7 @@ from jaxsinter.discontinuity import DiscontinuityTracker, discontinuity  # noqa:
 from jaxsinter.engine import StepOptions  # noqa: E402
 from jaxsinter.io_packing import save_packing  # noqa: E402
 from jaxsinter.simulate import StopCondition, simulate_batch  # noqa: E402
+from summarise import run_tag  # noqa: E402  (this folder)
 
 ap = argparse.ArgumentParser()
 ap.add_argument("seed", type=int)
@@ -34,12 +35,12 @@ ap.add_argument("cell", choices=["bt", "free"])
 ap.add_argument("additive", type=float, help="BT additive volume fraction of the film")
 ap.add_argument("n_target", type=int, nargs="?", default=None)
 ap.add_argument("--out", default=".")
-ap.add_argument("--additive-model", choices=["particles", "neck"], default="particles")
+ap.add_argument("--additive-model", choices=mlcc.ADDITIVE_MODELS, default="particles")
 a = ap.parse_args()
 
-neck = a.additive_model == "neck"
-pk = mlcc.make_film(seed=a.seed, bt_additive=0.0 if neck else a.additive, n_target=a.n_target)
-m = mlcc.MLCCModel(neck_additive_volume_fraction=a.additive if neck else 0.0)
+in_film, at_necks = mlcc.additive_fractions(a.additive, a.additive_model)
+pk = mlcc.make_film(seed=a.seed, bt_additive=in_film, n_target=a.n_target)
+m = mlcc.MLCCModel(neck_additive_volume_fraction=at_necks)
 sc = mlcc.mlcc_schedule(a.rate)
 pix = 0.125 * pk.radii_m[pk.materials == 0].min()
 d0 = discontinuity(pk, "Ni", pixel_size_m=pix).discontinuity
@@ -55,7 +56,7 @@ tracker = DiscontinuityTracker([pk], chain=progress, pixel_size_m=pix)
 r = simulate_batch([pk], [m.params()], [sc], [mlcc.film_cell(a.cell, sc, m)], StopCondition(),
                    StepOptions(max_delta_fraction=0.1, chunk_steps=500, neck_bending=True), on_chunk=tracker)[0]
 d = discontinuity(r.final_packing, "Ni", pixel_size_m=pix)
-tag = f"s{a.seed}_r{a.rate:g}_{a.cell}_{'n' if neck else 'a'}{a.additive:g}"
+tag = run_tag(dict(seed=a.seed, rate=a.rate, cell=a.cell, additive=a.additive, additive_model=a.additive_model))
 os.makedirs(a.out, exist_ok=True)
 save_packing(os.path.join(a.out, f"{tag}.h5"), r.final_packing)
 out = dict(seed=a.seed, rate=a.rate, cell=a.cell, additive=a.additive, additive_model=a.additive_model, n=pk.n, green=d0,

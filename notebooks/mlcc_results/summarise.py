@@ -23,8 +23,10 @@ def load(folder=HERE):
     return runs
 
 
-def _tag(r):
-    return f"s{r['seed']}_r{r['rate']:g}_{r['cell']}_{'n' if r['additive_model'] == 'neck' else 'a'}{r['additive']:g}"
+def run_tag(r):
+    """File stem of a run (run_variant.py): s{seed}_r{rate}_{cell}_a{additive} for explicit
+    additive particles and for runs without additive, ..._n{additive} for the sub-grid additive."""
+    return f"s{r['seed']}_r{r['rate']:g}_{r['cell']}_{'n' if r['additive_model'] == 'neck' and r['additive'] > 0 else 'a'}{r['additive']:g}"
 
 
 def table(runs):
@@ -73,7 +75,7 @@ def paired_additive(rows):
 def film_uncovered(run, folder=HERE):
     """1 - coverage of the electrode plane by every film particle (Ni and BT additive) of the
     run's final packing (its .h5), same pixel as the Ni discontinuity; None without the file."""
-    path = os.path.join(folder, _tag(run) + ".h5")
+    path = os.path.join(folder, run_tag(run) + ".h5")
     if not os.path.exists(path):
         return None
     from jaxsinter.discontinuity import discontinuity_from_arrays
