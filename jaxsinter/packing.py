@@ -6,11 +6,9 @@ Method (:func:`generate_packing` and the porous / MLCC variants):
    cell volume follows from the target relative density (sum of sphere volumes / cell).
 2. Place the centres uniformly at random in a cell scaled to ``initial_density`` (0.3).
 3. Compress isotropically in ``n_stages`` equal density steps. The box is shrunk
-   affinely: positions are *fractional* coordinates in [0, 1)^3 and the cell matrix is a
-   dynamic argument of ``jax_md.space.periodic_general(fractional_coordinates=True)``,
-   so the neighbour list (``jax_md.partition.neighbor_list``, OrderedSparse, cell list
-   sized for the final, smallest box) stays valid while the box shrinks. After each
-   step the energy is minimised with ``jax_md.minimize.fire_descent``.
+   affinely (positions are fractional coordinates in [0, 1)^3) and after each step the
+   energy is minimised with ``jax_md.minimize.fire_descent``, on a Verlet list with a
+   per-pair cutoff built by :mod:`jaxsinter.compaction` (which says why it is not jax-md's).
 4. The pair energy is a harmonic soft-sphere repulsion with a short cohesive well (a
    "sticky" soft sphere, standing in for the adhesion/pre-sintered necks that keep a real
    loose compact stable below frictionless jamming): with overlap delta = R_i + R_j - d
@@ -34,14 +32,11 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import functools
 import math
 
-import jax
-import jax.numpy as jnp
 import numpy as np
-from jax_md import minimize, partition, space
 
+from .compaction import compact
 from .errors import InputError
 from .particles import DEFAULT_MAX_OVERLAP_FRACTION, Packing, pair_overlaps, validate_packing_arrays
 from .size_distribution import SizeDistribution, jamming_density_estimate
@@ -52,13 +47,6 @@ DEFAULT_N_STAGES = 10
 MAX_OVERLAP_FRACTION = DEFAULT_MAX_OVERLAP_FRACTION
 MIN_RELATIVE_DENSITY = 0.5
 JAMMING_MARGIN = 0.01  # soft spheres with ~0.5 % overlaps compress this far past phi_RCP
-_CAPTURE_GAP_FRACTION = 0.02
-_SKIN = 0.3  # neighbour-list skin, in mean radii
-_CUTOFF_QUANTUM = 0.25  # cutoffs rounded up to this (mean radii) so compiled code is reused
-_FTOL_STAGE = 1e-3  # max force per particle at intermediate stages (stiffness * mean radius)
-_FTOL_FINAL = 1e-4
-_STEPS_STAGE = 1500
-_STEPS_FINAL = 20000
 
 
 # --------------------------------------------------------------------------------------
@@ -107,143 +95,6 @@ def packing_stats(packing: Packing) -> PackingStats:
                         coordination=2.0 * i.size / n, rattler_fraction=float(np.mean(deg == 0)),
                         mean_overlap_fraction=float(rel.mean()), max_overlap_fraction=float(rel.max()),
                         fabric_eigenvalues=tuple(float(x) for x in np.linalg.eigvalsh(fabric)))
-
-
-# --------------------------------------------------------------------------------------
-# the compaction engine (jax-md)
-
-
-@functools.lru_cache(maxsize=16)
-def _engine(cutoff: float, skin: float):
-    """jax-md neighbour-list functions and a jitted FIRE relaxation for one cutoff (mean radii).
-
-    Cached (pure functions only) so that repeated packings with similar sizes reuse the
-    compiled code.
-    """
-    disp, shift = space.periodic_general(jnp.eye(3), fractional_coordinates=True)
-    nfn = partition.neighbor_list(disp, jnp.eye(3), cutoff, dr_threshold=skin, capacity_multiplier=1.3,
-                                  fractional_coordinates=True, format=partition.OrderedSparse)
-
-    def energy(R, nbrs, box, radii, well, cohesion):
-        n = R.shape[0]
-        i, j = nbrs.idx[0], nbrs.idx[1]
-        mask = i < n
-        ii, jj = jnp.where(mask, i, 0), jnp.where(mask, j, 0)
-        dR = jax.vmap(functools.partial(disp, box=box))(R[ii], R[jj])
-        d = jnp.sqrt(jnp.where(mask, jnp.sum(dR**2, axis=-1), 1.0))
-        ri, rj = radii[ii], radii[jj]
-        rmin = jnp.minimum(ri, rj)
-        delta = ri + rj - d
-        d0 = well * rmin * cohesion
-        a = 0.5 * (well + _CAPTURE_GAP_FRACTION) * rmin * cohesion
-        x = delta - d0
-        sticky = jnp.where(x >= -a, 0.5 * x**2 - a**2, jnp.where(x >= -2.0 * a, -0.5 * (x + 2.0 * a) ** 2, 0.0))
-        repulsive = jnp.where(delta > 0, 0.5 * delta**2, 0.0)
-        u = jnp.where(cohesion > 0, sticky, repulsive)
-        return jnp.sum(jnp.where(mask, u, 0.0))
-
-    def force(R, nbrs, box, radii, well, cohesion):
-        return -jax.grad(energy)(R, nbrs, box, radii, well, cohesion)
-
-    # FIRE's dt/alpha constants are cast by jax-md to the smallest float dtype; they are
-    # step-size controls only, so their precision does not matter.
-    fire_init, fire_apply = minimize.fire_descent(force, shift, dt_start=0.1, dt_max=0.5)
-
-    @jax.jit
-    def relax(R, nbrs, box, radii, well, cohesion, max_steps, ftol):
-        # force a rebuild at the (new) box: pretend every particle moved by half a cell
-        nbrs = nfn.update(R, nbrs.set(reference_position=jnp.mod(R + 0.5, 1.0)), box=box)
-        kw = dict(nbrs=nbrs, box=box, radii=radii, well=well, cohesion=cohesion)
-        st = fire_init(R, **kw)
-
-        def cond(c):
-            st, nbrs, k = c
-            fmax2 = jnp.max(jnp.sum(st.force**2, axis=1))
-            return (k < max_steps) & (fmax2 > ftol**2) & jnp.logical_not(nbrs.did_buffer_overflow)
-
-        def body(c):
-            st, nbrs, k = c
-            nbrs = nfn.update(st.position, nbrs, box=box)
-            st = fire_apply(st, nbrs=nbrs, box=box, radii=radii, well=well, cohesion=cohesion)
-            return st, nbrs, k + 1
-
-        st, nbrs, k = jax.lax.while_loop(cond, body, (st, nbrs, jnp.asarray(0)))
-        return st.position, nbrs, k, jnp.sqrt(jnp.max(jnp.sum(st.force**2, axis=1)))
-
-    return nfn, relax
-
-
-def _allocate(nfn, R, box, extra_capacity):
-    # the cell size is static pytree metadata: make it a hashable float so that jit can
-    # compare neighbour lists (a jnp scalar there breaks the jit cache lookup)
-    nbrs = nfn.allocate(R, box=box, extra_capacity=extra_capacity)
-    if nbrs.cell_size is not None:
-        nbrs = nbrs.set(cell_size=float(nbrs.cell_size))
-    return nbrs
-
-
-def _mean_overlap_fraction(s, radii, box):
-    i, j, ov = pair_overlaps(s @ box.T, radii, box)
-    if i.size == 0:
-        return 0.0, 0.0
-    rel = ov / np.minimum(radii[i], radii[j])
-    return float(rel.mean()), float(rel.max())
-
-
-def _compact(radii_m, cell_shape, s0, relative_density, target_overlap_fraction, initial_density, n_stages):
-    """Compress spheres from fractional positions ``s0`` (N, 3) to ``relative_density``.
-
-    ``cell_shape`` (3,) are the relative cell lengths (the cell is diag(c * cell_shape)).
-    Returns (fractional positions (N, 3), cell_m (3, 3), FIRE steps taken).
-    """
-    radii_m = np.asarray(radii_m, dtype=np.float64)
-    unit = float(radii_m.mean())  # length unit of the minimisation: the number-mean radius
-    r = radii_m / unit
-    solid = float(np.sum(4.0 / 3.0 * np.pi * r**3))
-    shape = np.asarray(cell_shape, dtype=np.float64)
-    shape = shape / np.prod(shape) ** (1.0 / 3.0)
-
-    def box_at(phi):
-        return np.diag(shape * (solid / phi) ** (1.0 / 3.0))
-
-    cutoff = math.ceil(2.0 * r.max() / _CUTOFF_QUANTUM) * _CUTOFF_QUANTUM
-    box_final = box_at(relative_density)
-    if np.diag(box_final).min() <= 2.0 * (cutoff + _SKIN):
-        raise InputError("n", r.size, "cell too small for the largest particle (the cell must exceed twice "
-                         f"the largest diameter, {2 * cutoff * unit * 1e6:.3g} µm); use more particles")
-    nfn, relax = _engine(float(cutoff), _SKIN)
-    dtype = jnp.asarray(0.0).dtype
-    rj = jnp.asarray(r, dtype=dtype)
-    R = jnp.asarray(np.mod(s0, 1.0), dtype=dtype)
-    nbrs = _allocate(nfn, R, jnp.asarray(box_final, dtype=dtype), 0)
-    phis = np.linspace(min(initial_density, relative_density), relative_density, max(int(n_stages), 1))
-    steps = 0
-    well = float(target_overlap_fraction)
-
-    def run(R, nbrs, box, well, max_steps, ftol):
-        for _ in range(5):
-            R2, nb2, k, _f = relax(R, nbrs, box, rj, jnp.asarray(well, dtype), jnp.asarray(1.0, dtype),
-                                   jnp.asarray(max_steps), jnp.asarray(ftol, dtype))
-            if not bool(nb2.did_buffer_overflow):
-                return R2, nb2, int(k)
-            nbrs = _allocate(nfn, R, jnp.asarray(box_final, dtype=dtype), 4)
-        raise RuntimeError("neighbour list kept overflowing during compaction")
-
-    for phi in phis[:-1]:
-        R, nbrs, k = run(R, nbrs, jnp.asarray(box_at(phi), dtype), well, _STEPS_STAGE, _FTOL_STAGE)
-        steps += k
-    box = jnp.asarray(box_final, dtype)
-    R, nbrs, k = run(R, nbrs, box, well, _STEPS_FINAL, _FTOL_FINAL)
-    steps += k
-    target = float(target_overlap_fraction)
-    for _ in range(3):
-        mean_ov, _mx = _mean_overlap_fraction(np.asarray(R, np.float64), r, box_final)
-        if target == 0 or mean_ov == 0 or abs(mean_ov / target - 1.0) <= 0.1:
-            break
-        well = max(well * target / mean_ov, 0.0)
-        R, nbrs, k = run(R, nbrs, box, well, _STEPS_FINAL, _FTOL_FINAL)
-        steps += k
-    return np.mod(np.asarray(R, np.float64), 1.0), box_final * unit, steps
 
 
 # --------------------------------------------------------------------------------------
@@ -338,7 +189,7 @@ def generate_packing(dist: SizeDistribution, n: int | None = None, cell_size_um:
     radii = dist.sample_radii_m(n, rng)
     phi = _check_density(relative_density, radii)
     s0 = rng.random((n, 3))
-    s, cell, _ = _compact(radii, (1.0, 1.0, 1.0), s0, phi, f, initial_density, n_stages)
+    s, cell, *_ = compact(radii, (1.0, 1.0, 1.0), s0, phi, f, initial_density, n_stages)
     return Packing(positions_m=s @ cell.T, radii_m=radii, cell_m=cell, materials=np.zeros(n, np.int32),
                    material_names=(str(material_name),)).validate(MAX_OVERLAP_FRACTION)
 
@@ -413,7 +264,7 @@ def generate_porous_packing(powder_dist: SizeDistribution, former_dist: SizeDist
     mats = np.concatenate([np.zeros(n_p, np.int32), np.ones(r_f.size, np.int32)])
     phi = _check_density(relative_density, radii)
     s0 = rng.random((radii.size, 3))
-    s, cell, _ = _compact(radii, (1.0, 1.0, 1.0), s0, phi, ov, DEFAULT_INITIAL_DENSITY, n_stages)
+    s, cell, *_ = compact(radii, (1.0, 1.0, 1.0), s0, phi, ov, DEFAULT_INITIAL_DENSITY, n_stages)
     pos = s @ cell.T
     full = Packing(pos, radii, cell, mats, (str(material_name), "former")).validate(MAX_OVERLAP_FRACTION)
     metal = Packing(pos[:n_p], r_p, cell, np.zeros(n_p, np.int32), (str(material_name),))
@@ -553,7 +404,7 @@ def generate_mlcc_layer(ni_dist: SizeDistribution, bt_dist: SizeDistribution,
     s0[:n_layer, 2] = z_lo + (z_hi - z_lo) * s0[:n_layer, 2]
     zb = rng.random(n_bt) * (1 - (z_hi - z_lo))  # BT in [z_hi, 1) U [0, z_lo), wrapped
     s0[n_layer:, 2] = np.mod(z_hi + zb, 1.0)
-    s, cell, _ = _compact(radii, (Lxy * 1e-6, Lxy * 1e-6, Lz), s0, phi, ov, DEFAULT_INITIAL_DENSITY, n_stages)
+    s, cell, *_ = compact(radii, (Lxy * 1e-6, Lxy * 1e-6, Lz), s0, phi, ov, DEFAULT_INITIAL_DENSITY, n_stages)
     mats = np.concatenate([np.zeros(r_ni.size, np.int32), np.ones(r_add.size + n_bt, np.int32)])
     pos = s @ cell.T
     pk = Packing(pos, radii, cell, mats, ("Ni", "BaTiO3")).validate(MAX_OVERLAP_FRACTION)

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from jaxsinter import compaction
 from jaxsinter.errors import InputError
 from jaxsinter.io_packing import load_packing
 from jaxsinter.pack_cli import main as pack_main
@@ -45,11 +46,14 @@ def test_fast_packing(fast_packing):
 
 
 def test_seed_reproducible(fast_packing):
+    compiled = compaction._relax_chunk._cache_size()
     again = generate_packing(DIST, n=N_FAST, relative_density=0.62, seed=3)
     assert np.array_equal(again.positions_m, fast_packing.positions_m)
     assert np.array_equal(again.radii_m, fast_packing.radii_m)
     other = generate_packing(DIST, n=N_FAST, relative_density=0.62, seed=4)
     assert not np.allclose(other.radii_m, fast_packing.radii_m)
+    # one compilation per (N, list capacity class): new packings of this N reuse the code
+    assert compaction._relax_chunk._cache_size() == compiled
 
 
 @pytest.mark.slow
@@ -94,11 +98,36 @@ def _mlcc(additive):
                                lateral_size_um=2.5 if not additive else 2.0, relative_density=0.6, seed=0)
 
 
+def _layer_share(z, r, in_layer, lz, dz):
+    """(slab centres, the layer's share of the solid volume in z slabs of width dz) (m, periodic z).
+
+    Exact sphere-slab volumes pi * [R^2 u - u^3 / 3] summed over the particles and their z images.
+    """
+    edges = np.arange(0.0, lz + 0.5 * dz, dz)
+
+    def slab_volumes(zc, rc):
+        v = np.zeros(edges.size - 1)
+        for shift in (-lz, 0.0, lz):
+            lo = np.clip(edges[:-1, None] - (zc + shift), -rc, rc)
+            hi = np.clip(edges[1:, None] - (zc + shift), -rc, rc)
+            v += np.pi * np.sum(rc**2 * (hi - lo) - (hi**3 - lo**3) / 3.0, axis=1)
+        return v
+
+    v_layer = slab_volumes(z[in_layer], r[in_layer])
+    return 0.5 * (edges[:-1] + edges[1:]), v_layer / (v_layer + slab_volumes(z[~in_layer], r[~in_layer]))
+
+
 def _check_mlcc(p, rep, fa):
     assert p.material_names == ("Ni", "BaTiO3")
     assert abs(p.relative_density - 0.6) < 0.003
-    assert rep.ni_thickness_m == pytest.approx(0.9e-6, rel=0.1)
-    assert rep.bt_thickness_m == pytest.approx(0.8e-6, rel=0.1)
+    # geometric layer thickness from the positions: the band where the Ni layer holds more
+    # than half of the solid is one contiguous band, 0.9 µm wide (BT: the rest of the cell, 0.8 µm)
+    lz, dz = p.cell_m[2, 2], 0.01e-6
+    zc, share = _layer_share(np.mod(p.positions_m[:, 2], lz), p.radii_m, rep.layer_index == 1, lz, dz)
+    band = share > 0.5
+    assert np.count_nonzero(np.diff(band.astype(int))) == 2  # one band, BT on both sides
+    assert band.sum() * dz == pytest.approx(0.9e-6, rel=0.05)
+    assert lz - band.sum() * dz == pytest.approx(0.8e-6, rel=0.06)
     assert abs(rep.additive_volume_fraction - fa) < 0.01
     # Ni sits in the middle of the cell, BT layer particles at the ends (BT | Ni | BT)
     z = p.positions_m[:, 2] / p.cell_m[2, 2]
