@@ -8,7 +8,7 @@ Example (every table and key; unknown keys are errors)::
     # csv = "particles.csv"         # x,y,z,r in um; with cell_um = [Lx, Ly, Lz]
 
     [[materials]]                   # one table per material, in the packing's material order
-    preset = "Cu"                   # Cu, Ni or Al2O3 (PHYSICS.md section 1), or give every value:
+    preset = "Cu"                   # Cu, Ni or Al2O3 (docs/physics.md §1.1), or give every value:
     # name = "Cu"; gamma_s_J_m2 = 1.72; delta_D0b_m3_s = 5.12e-15; Q_b_kJ_mol = 105.0
     # psi_deg = 146.0; omega_m3 = 1.18e-29; density_kg_m3 = 8706.0
 
@@ -28,7 +28,7 @@ Example (every table and key; unknown keys are errors)::
 
     [numerics]
     rotations = true
-    neck_bending = false            # neck bending/twisting moments (needs rotations; engine.StepOptions)
+    neck_bending = true             # neck bending/twisting moments (act only with rotations; engine.StepOptions)
     max_delta_fraction = 0.03
     cg_tol = 1e-8
     chunk_steps = 200
@@ -183,7 +183,7 @@ def parse_run_config(text: str, folder: Path = Path(".")) -> RunConfig:
         regularisation=float(num.get("regularisation", defaults.regularisation)),
         chunk_steps=int(num.get("chunk_steps", defaults.chunk_steps)),
     )
-    if options.neck_bending and not options.rotations:
+    if num.get("neck_bending") is True and not options.rotations:
         raise InputError("numerics.neck_bending", True, "neck moments act on the spins: needs numerics.rotations = true")
     if not 0 < options.max_delta_fraction <= 0.2:
         raise InputError("numerics.max_delta_fraction", options.max_delta_fraction, "must be in (0, 0.2]")

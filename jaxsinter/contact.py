@@ -1,4 +1,4 @@
-"""The Parhami-McMeeking sintering contact law (PHYSICS.md section 1; seed eqs. 1-3).
+"""The Parhami-McMeeking sintering contact law (docs/physics.md §1; seed eqs. 1-3).
 
 Two spheres of radii R_i, R_j at centre distance d, indentation delta = R_i + R_j - d:
 

@@ -1,6 +1,6 @@
 """One inertia-free sintering step and compiled chunks of steps (pure functions).
 
-Time integration (PHYSICS.md section 2): at each step the rate problem of
+Time integration (docs/physics.md §2.3): at each step the rate problem of
 :mod:`jaxsinter.rate_problem` is solved for the velocities per unit reduced time
 Theta = int Delta_b^(00)(T(t)) dt (pair (0, 0) of the materials is the reference
 mechanism), then explicit Euler advances positions and cell by d Theta. The step is the
@@ -24,9 +24,18 @@ its neck follows a^2 = 4 R* delta with the current delta, which includes the ini
 overlap of the packing; a neck pulled apart shrinks with delta and the contact opens at
 delta <= 0 (de-sintering, counted as "opened"); a pair that comes to delta > 0 forms a new
 contact. Rotations enter as unknown spins (on by default); orientations carry no state.
+
+Neck moments (``StepOptions.neck_bending``, on by default; :mod:`jaxsinter.contact`) resist
+rolling and twisting at each neck. Without them a particle hanging on one small neck rolls
+against the regularising drag alone, and the explicit step is held by the pairs that its
+motion drives (measured on a sub-micron alumina powder, N = 120: Theta per step 100x shorter,
+238 instead of 62 CG iterations per step, density 0.587 -> 0.589 in 600 steps). Each step
+records what set it (``limit_kind``, see :func:`step_limit`), so the host can report it and
+stop a stalled run (:mod:`jaxsinter.run_health`).
 """
 from __future__ import annotations
 
+import functools
 from typing import NamedTuple
 
 import jax
@@ -42,7 +51,7 @@ class StepOptions(NamedTuple):
     """Static numerical options (hashable; a change recompiles)."""
 
     rotations: bool = True
-    neck_bending: bool = False  # neck bending / twisting moments (contact.py); needs rotations
+    neck_bending: bool = True  # neck bending / twisting moments (contact.py); act only with rotations
     max_delta_fraction: float = 0.05
     delta_floor_fraction: float = 0.01
     cg_tol: float = 1e-6
@@ -194,11 +203,16 @@ def make_step(opts: StepOptions):
         allowed = opts.max_delta_fraction * jnp.maximum(jnp.abs(c.delta), opts.delta_floor_fraction * c.R_star)
         rate = jnp.where(c.valid & (c.active | (ddelta > 0)), jnp.abs(ddelta), 0.0)
         safe_rate = jnp.where(rate > 0, rate, 1.0)
-        dtheta_geo = jnp.min(jnp.where(rate > 0, allowed / safe_rate, jnp.inf))
+        pair_limits = jnp.where(rate > 0, allowed / safe_rate, jnp.inf)
+        k_pair = jnp.argmin(pair_limits)
+        dtheta_pair = pair_limits[k_pair]
         # no particle moves (non-affinely) more than a tenth of the neighbour-list skin per step
-        speed_sq = jnp.max(jnp.sum(u.w**2, axis=0))
+        speeds_sq = jnp.sum(u.w**2, axis=0)
+        k_fast = jnp.argmax(speeds_sq)
+        speed_sq = speeds_sq[k_fast]
         speed = jnp.sqrt(jnp.where(speed_sq > 0, speed_sq, 1.0)) * (speed_sq > 0)
-        dtheta_geo = jnp.minimum(dtheta_geo, jnp.where(speed > 0, 0.1 * data.skin / jnp.where(speed > 0, speed, 1.0), jnp.inf))
+        dtheta_skin = jnp.where(speed > 0, 0.1 * data.skin / jnp.where(speed > 0, speed, 1.0), jnp.inf)
+        dtheta_geo = jnp.minimum(dtheta_pair, dtheta_skin)
         dt_geo = jnp.where(jnp.isfinite(dtheta_geo), dtheta_geo / D_ref, jnp.inf)
         # Arrhenius limits
         dlnD_dT = jnp.abs(pp.Q_b[0, 0] / (R_GAS * T**2) - 1.0 / T)
@@ -226,8 +240,11 @@ def make_step(opts: StepOptions):
         dg = dg * dth / simpson(dg)
         dg = dg * dth / simpson(dg)
         dt_geo = jnp.where(finite, dg, jnp.inf)
-        dt = jnp.min(jnp.stack([dt_geo, dt_T1, dt_T2, dt_break, dt_stop, jnp.asarray(opts.dt_max_s, dtype)]))
+        limits = jnp.stack([dt_geo, dt_T1, dt_T2, dt_break, dt_stop, jnp.asarray(opts.dt_max_s, dtype)])
+        dt = jnp.min(limits)
         dt = jnp.where(idle, 0.0, dt)
+        limit = step_limit(jnp.argmin(limits), dtheta_pair <= dtheta_skin, c, k_pair, k_fast, ddelta, pair_coeff,
+                           data.materials, opts.delta_floor_fraction)
         geometric = dt == dt_geo
         # geometric steps advance Theta by exactly dtheta_geo, which does not depend on the
         # Arrhenius parameters of a single mechanism (so their tangents carry no round-off)
@@ -280,10 +297,35 @@ def make_step(opts: StepOptions):
             cg_iterations=info.iterations,
             cg_residual=info.residual,
             dt_s=dt,
+            **limit,
         )
         return new_state, new_aux, record
 
     return step
+
+
+# What sets a step (record ``limit_kind``): codes and names, in the order of the step's limits.
+LIMIT_KINDS = ("neck", "gap", "displacement", "arrhenius", "arrhenius_ratio", "breakpoint", "end", "dt_max")
+
+
+def step_limit(which, by_pair, c: rp.Contacts, k_pair, k_fast, ddelta, pair_coeff, materials, floor_fraction):
+    """Record of what set the step: ``limit_kind`` (index into LIMIT_KINDS), ``limit_pair`` (index in
+    the pair list, -1 unless a neck or gap), ``limit_particle`` (the fastest particle for a
+    displacement limit, else -1) and ``limit_excess``: how many times faster the limiting pair's
+    indentation changes than a free pair of the same radii and neck would grow (docs/physics.md
+    section 5 rate, neck at least ``floor_fraction`` R*); ~1 when a growing neck sets the step,
+    >> 1 when the pair is driven by its neighbours' motion (chatter, rolling, approach).
+    """
+    kind = jnp.where(which == 0, jnp.where(by_pair, jnp.where(c.active[k_pair], 0, 1), 2), which + 2)
+    R_star = c.R_star[k_pair]
+    gamma_s, psi, _, ratio = pair_coeff(materials[c.i[k_pair]], materials[c.j[k_pair]])
+    a_sq = contact.neck_radius_sq(R_star, jnp.maximum(c.delta[k_pair], floor_fraction * R_star))
+    free_rate = -contact.sintering_force(jnp.sqrt(a_sq), R_star, gamma_s, psi) / contact.normal_viscosity(a_sq, ratio)
+    pair_set = kind <= 1
+    return dict(limit_kind=kind,
+                limit_pair=jnp.where(pair_set, k_pair, -1),
+                limit_particle=jnp.where(kind == 2, k_fast, -1),
+                limit_excess=jnp.where(pair_set, jnp.abs(ddelta[k_pair]) / free_rate, jnp.nan))
 
 
 def sym_weights(dtype):
@@ -295,6 +337,9 @@ def make_chunk(opts: StepOptions):
     step = make_step(opts)
 
     def chunk(state, aux, params, data, idx):
+        # checkpointed steps: reverse mode stores the carry of each step, not its intermediates
+        # (the contact arrays and CG vectors), and recomputes one step at a time on the way back
+        @functools.partial(jax.checkpoint, prevent_cse=False)
         def body(carry, _):
             st, ax = carry
             st, ax, rec = step(st, ax, params, data, idx)

@@ -13,3 +13,11 @@ class InputError(ValueError):
 
 class NeighborListError(RuntimeError):
     """The neighbour list could not hold every contact even after reallocation."""
+
+
+class SolverError(RuntimeError):
+    """A step's rate solve did not converge (CG reached ``cg_maxiter``) or the state is not finite."""
+
+
+class StallError(RuntimeError):
+    """The step collapsed for many steps; the message names the particles and contacts holding it."""

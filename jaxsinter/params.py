@@ -5,10 +5,10 @@ Per material pair (i, j) (symmetric (M, M) arrays):
   log_delta_ref  ln of the grain-boundary diffusion parameter Delta_b at T_ref, in m^6 J^-1 s^-1
   Q_b            activation energy of grain-boundary diffusion (J/mol)
   psi            dihedral angle (rad); cos(psi/2) = gamma_gb / (2 gamma_s)
-  eta            tangential viscosity factor (dimensionless), PHYSICS.md section 1
+  eta            tangential viscosity factor (dimensionless), docs/physics.md §1
 and the reference temperature T_ref (K).
 
-Delta_b(T) = Delta_ref (T_ref / T) exp(-(Q_b / R_g)(1/T - 1/T_ref))       (PHYSICS.md section 1),
+Delta_b(T) = Delta_ref (T_ref / T) exp(-(Q_b / R_g)(1/T - 1/T_ref))       (docs/physics.md §1),
 the centred form of Delta_b = Omega delta_b D_0b exp(-Q_b / R_g T) / (k_B T).
 """
 from __future__ import annotations
@@ -58,7 +58,7 @@ class Material(NamedTuple):
     density_kg_m3: float  # [ro]
 
 
-# PHYSICS.md section 1 table (dp3D public examples; Ni from handbooks, unverified there).
+# docs/physics.md §1.1 table (dp3D public examples; Ni from handbooks, unverified there).
 COPPER = Material("Cu", 1.72, 5.12e-15, 105e3, 146.0, 1.18e-29, 8706.0)
 ALUMINA = Material("Al2O3", 0.905, 1.3e-8, 475e3, 138.0, 2.11e-29, 3950.0)
 NICKEL = Material("Ni", 2.0, 3.5e-15, 115e3, 146.0, 1.09e-29, 8900.0)

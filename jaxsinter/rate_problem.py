@@ -1,4 +1,4 @@
-"""The inertia-free rate problem of a sintering packing (PHYSICS.md section 2).
+"""The inertia-free rate problem of a sintering packing (docs/physics.md §2.2).
 
 Every contact force is linear in the relative velocities, so at each instant the particle
 velocities w_i (fluctuations about the affine field), the scaled spins W_i = R_i omega_i and
@@ -32,6 +32,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 from jax import lax
+from jax.flatten_util import ravel_pytree
 
 from jax_md import space
 
@@ -139,14 +140,29 @@ def _scatter_ends(v_j, v_i, c: Contacts, n_particles: int):
 def contact_velocity_transpose(f, c: Contacts, n_particles: int, L_ref, rotations: bool) -> Unknowns:
     """J^T f: scatter per-contact generalised forces f (3,P) back to the unknowns."""
     f = jnp.where(c.valid, f, 0.0)
+    w, spin = _particle_rows(f, c, n_particles, rotations)
+    return Unknowns(w, spin, cell_rows(f, c, L_ref))
+
+
+def _particle_rows(f, c: Contacts, n_particles: int, rotations: bool):
+    """(w, spin) rows of J^T f for per-contact forces f (3,P) already masked to valid pairs."""
     w = _scatter_ends(f, -f, c, n_particles)
     if rotations:
         t = -jnp.cross(c.n, f, axis=0)  # d(f . (n x W))/dW = f x n = -(n x f)
         spin = _scatter_ends(t, t, c, n_particles)
     else:
         spin = jnp.zeros((3, 0), f.dtype)
-    e = voigt_from_matrix_sum(f @ c.l.T) / L_ref
-    return Unknowns(w, spin, e)
+    return w, spin
+
+
+def cell_rows(f, c: Contacts, L_ref):
+    """(6,) cell rows G^T f of J^T f (Voigt): d(sum_c f_c . D l_c)/de with D = sym(e) / L_ref."""
+    return voigt_from_matrix_sum(f @ c.l.T) / L_ref
+
+
+def cell_velocity(e, c: Contacts, L_ref):
+    """(3,P) G e = D l_c: the relative velocity at each contact of a cell strain rate alone."""
+    return jnp.where(c.valid, (sym_from_voigt(e) / L_ref) @ c.l, 0.0)
 
 
 def apply_damping(g, c: Contacts):
@@ -223,16 +239,7 @@ def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations
             Cr = jnp.where(c.valid, c.c_r * (eye - nn) + c.c_w * nn, 0.0)
             Bs = Bs + _scatter_ends(Cr / c.R_j**2, Cr / c.R_i**2, c, n_particles)
         Bs_inv = safe_inv(Bs)
-    # G (3,6,P): d(D l)/de
-    cols = []
-    for (a, b) in _VOIGT_IJ:
-        E = jnp.zeros((3, 3), c.l.dtype).at[a, b].set(1.0).at[b, a].set(1.0)
-        cols.append(E @ c.l)
-    G = jnp.stack(cols, axis=1) / L_ref
-    Be = jnp.einsum("aip,abp,bjp->ij", G, Cc, G) + eps_cell * jnp.eye(6, dtype=Cc.dtype)
-    P = jnp.diag(free_mask)
-    Be = P @ Be @ P + jnp.diag(1.0 - free_mask)
-    Be_inv = jnp.linalg.inv(Be)
+    Be_inv = jnp.linalg.inv(cell_block(c, Cc, L_ref, eps_cell, free_mask))
 
     def apply3(Binv, r):
         return Binv[:, 0] * r[0] + Binv[:, 1] * r[1] + Binv[:, 2] * r[2]
@@ -244,6 +251,70 @@ def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations
     return precond
 
 
+def cell_block(c: Contacts, Cc, L_ref, eps_cell, free_mask):
+    """(6,6) cell-cell block E = G^T C G + eps_cell I of K on the free components, identity on the
+    prescribed ones (Cc (3,3,P): per-contact damping matrices, zero on invalid pairs)."""
+    cols = []
+    for (a, b) in _VOIGT_IJ:
+        E = jnp.zeros((3, 3), c.l.dtype).at[a, b].set(1.0).at[b, a].set(1.0)
+        cols.append(E @ c.l)
+    G = jnp.stack(cols, axis=1) / L_ref  # (3,6,P): d(D l)/de
+    Be = jnp.einsum("aip,abp,bjp->ij", G, Cc, G) + eps_cell * jnp.eye(6, dtype=Cc.dtype)
+    P = jnp.diag(free_mask)
+    return P @ Be @ P + jnp.diag(1.0 - free_mask)
+
+
+def make_cell_elimination(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
+    """Exact elimination of the 6 cell unknowns (their Schur complement on the particles).
+
+    With K = [[A, C], [C^T, E]] (particles, cell), the cell rows give e = E^-1 (b_e - C^T u_p)
+    exactly, and the particles solve (A - C E^-1 C^T) u_p = b_p - C E^-1 b_e, which is symmetric
+    positive definite. Conjugate gradients then run on the particles only, and the cell rows
+    (the macroscopic stress balance) hold to round-off whatever the CG tolerance: at the default
+    ``cg_tol`` free sintering is stress-free. One Schur product costs one contact-velocity
+    gather, two damping products, a (3,P)x(P,3) reduction and one scatter.
+
+    Returns (schur_matvec, reduce_rhs, recover): schur_matvec(u) on Unknowns whose e is zero;
+    reduce_rhs(b) -> the particle right-hand side (e = 0); recover(u_p, b) -> full Unknowns.
+    """
+    eps_p, eps_cell = eps
+    nn = c.n[:, None, :] * c.n[None, :, :]
+    eye = jnp.eye(3, dtype=c.l.dtype)[:, :, None]
+    Cc = jnp.where(c.valid, c.c_n * nn + c.c_t * (eye - nn), 0.0)
+    E_inv = jnp.linalg.inv(cell_block(c, Cc, L_ref, eps_cell, free_mask))
+    zero_e = jnp.zeros(6, c.l.dtype)
+
+    def cell_coupling(u: Unknowns):
+        """(C^T u_p) on the free components: cell rows of K (u_p, 0)."""
+        g = contact_velocity(u._replace(e=zero_e), c, L_ref, rotations)
+        f = apply_damping(g, c)
+        return g, f, cell_rows(f, c, L_ref) * free_mask
+
+    def schur_matvec(u: Unknowns) -> Unknowns:
+        g, f, ce = cell_coupling(u)
+        de = (E_inv @ ce) * free_mask
+        f = jnp.where(c.valid, f - apply_damping(cell_velocity(de, c, L_ref), c), 0.0)
+        w, spin = _particle_rows(f, c, n_particles, rotations)
+        w = w + eps_p * u.w
+        if rotations:
+            spin = spin + eps_p * u.spin
+            if c.has_moments:
+                spin = spin + neck_moment_transpose(neck_moment(relative_rotation(u.spin, c), c), c, n_particles)
+        return Unknowns(w, spin, zero_e)
+
+    def reduce_rhs(b: Unknowns) -> Unknowns:
+        e0 = (E_inv @ (b.e * free_mask)) * free_mask
+        f = jnp.where(c.valid, apply_damping(cell_velocity(e0, c, L_ref), c), 0.0)
+        w, spin = _particle_rows(f, c, n_particles, rotations)
+        return Unknowns(b.w - w, b.spin - spin, zero_e)
+
+    def recover(u: Unknowns, b: Unknowns) -> Unknowns:
+        _, _, ce = cell_coupling(u)
+        return Unknowns(u.w, u.spin, E_inv @ (b.e - ce))
+
+    return schur_matvec, reduce_rhs, recover
+
+
 def _dot(a: Unknowns, b: Unknowns):
     return sum(jnp.vdot(x, y) for x, y in zip(a, b))
 
@@ -252,7 +323,8 @@ def _axpy(alpha, x: Unknowns, y: Unknowns) -> Unknowns:
     return Unknowns(*(alpha * xi + yi for xi, yi in zip(x, y)))
 
 
-def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_iterations: int = 0):
+def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_iterations: int = 0,
+        norm_rhs: Unknowns | None = None):
     """Preconditioned conjugate gradients, pure and jit/vmap-able (lax.while_loop).
 
     Stops when the preconditioned residual r^T M r <= tol^2 b^T M b. With the block-Jacobi M
@@ -260,10 +332,13 @@ def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_ite
     particles (damping 17 decades below the mean) are resolved as well as the others.
     ``fixed_iterations > 0`` runs exactly that many iterations instead (no stopping test), so
     that a vmapped batch and a single run take identical iterations (bitwise-comparable sweeps).
+    ``norm_rhs``: the right-hand side whose M-norm sets the threshold (default ``b``; the
+    eliminated system passes the full one, so that its particle residual meets the same test).
     Returns (x, SolveInfo(iterations, relative preconditioned residual)).
     """
     Mb = precond(b)
     bMb = _dot(b, Mb)
+    ref = bMb if norm_rhs is None else _dot(norm_rhs, precond(norm_rhs))
     r0 = _axpy(-1.0, matvec(x0), b)
     z0 = precond(r0)
     rz0 = _dot(r0, z0)
@@ -274,7 +349,7 @@ def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_ite
     x0 = pick(x0, jax.tree_util.tree_map(jnp.zeros_like, x0))
     r0, z0 = pick(r0, b), pick(z0, Mb)
     rz0 = jnp.where(use_warm, rz0, bMb)
-    thresh = tol**2 * bMb
+    thresh = tol**2 * ref
 
     def cond(state):
         k, x, r, z, p, rz = state
@@ -296,20 +371,50 @@ def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_ite
         return k + 1, x, r, z, p, rz_new
 
     k, x, r, _, _, rz = lax.while_loop(cond, body, (jnp.array(0), x0, r0, z0, z0, rz0))
-    return x, SolveInfo(k, jnp.sqrt(jnp.abs(rz) / jnp.where(bMb == 0, 1.0, bMb)))
+    return x, SolveInfo(k, jnp.sqrt(jnp.abs(rz) / jnp.where(ref == 0, 1.0, ref)))
 
 
 def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref, eps, free_mask,
                 rotations: bool, tol, maxiter: int, fixed_iterations: int = 0):
-    """Solve K u = b for the rates (differentiable through ``lax.custom_linear_solve``)."""
+    """Solve K u = b for the rates (differentiable through ``lax.custom_linear_solve``).
+
+    The cell unknowns are eliminated exactly (:func:`make_cell_elimination`); CG runs on the
+    particles' Schur complement, so the cell rows hold to round-off at any ``tol``. The
+    operator is symmetric, so reverse mode transposes the solve by solving again.
+    """
     matvec = make_matvec(c, n_particles, L_ref, eps, free_mask, rotations)
     precond = block_jacobi(c, n_particles, L_ref, eps, free_mask, rotations)
+    schur, reduce_rhs, recover = make_cell_elimination(c, n_particles, L_ref, eps, free_mask, rotations)
     x0 = jax.tree_util.tree_map(lax.stop_gradient, x0)
+    x0 = x0._replace(e=jnp.zeros_like(x0.e))
+
+    # one flat right-hand side: the transpose rule of custom_linear_solve needs every leaf of b
+    # to carry a cotangent, which a constant leaf (the (3,0) spins without rotations, a cell
+    # block that does not depend on the parameters) would not
+    flat_b, unravel = ravel_pytree(b)
+
+    def flat_matvec(v):
+        return ravel_pytree(matvec(unravel(v)))[0]
 
     def solve(mv, rhs):
-        return pcg(mv, rhs, x0, precond, tol, maxiter, fixed_iterations)
+        rhs = unravel(rhs)
+        u, info = pcg(schur, reduce_rhs(rhs), x0, precond, tol, maxiter, fixed_iterations, norm_rhs=rhs)
+        return ravel_pytree(rigid_translation_exact(recover(u, rhs), rhs, eps[0]))[0], info
 
-    return lax.custom_linear_solve(matvec, b, solve, symmetric=True, has_aux=True)
+    x, info = lax.custom_linear_solve(flat_matvec, flat_b, solve, symmetric=True, has_aux=True)
+    return unravel(x), info
+
+
+def rigid_translation_exact(u: Unknowns, b: Unknowns, eps_particles):
+    """u with its rigid translation set to that of the exact solution of K u = b.
+
+    Pair forces cancel in the sum over particles, so summing the w rows of K u = b gives
+    sum_i eps_i w_i = sum_i b_w,i exactly: the rigid translation, resisted only by the
+    regularising drag, is fixed by this identity instead of by how far CG converged it (which
+    would make it depend on the warm start).
+    """
+    shift = (jnp.sum(b.w, axis=1) - jnp.sum(eps_particles * u.w, axis=1)) / jnp.sum(eps_particles)
+    return u._replace(w=u.w + shift[:, None])
 
 
 def branch_vectors(s, H, i, j):

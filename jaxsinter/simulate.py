@@ -27,8 +27,10 @@ from jax_md import partition, space
 from . import engine
 from .engine import Aux, RunData, State, StepOptions
 from .errors import InputError, NeighborListError
+from .run_health import StallCheck, StallDetector, check_chunk, limit_particles, limit_summary, limit_table
 from .params import SinterParams
 from .particles import Packing
+from .periodic import fractional_displacement
 from .rate_problem import VOIGT
 from .schedule import Schedule
 
@@ -50,6 +52,10 @@ OBSERVABLE_UNITS = {
     "cg_iterations": "1",
     "cg_residual": "1",
     "dt_s": "s",
+    "limit_kind": "1 (what set the step: index into engine.LIMIT_KINDS)",
+    "limit_i": "1 (particle index of the pair or particle that set the step, -1 if none)",
+    "limit_j": "1 (second particle of the pair that set the step, -1 if none)",
+    "limit_excess": "1 (indentation rate of the limiting pair / its free-pair growth rate; nan if no pair)",
 }
 
 
@@ -150,6 +156,10 @@ class RunResult:
     def at_times(self, times_s, name="relative_density"):
         """Linear interpolation of an observable at given times (s)."""
         return np.interp(times_s, self.observables["time_s"], self.observables[name])
+
+    def step_limits(self) -> dict:
+        """{(limit kind, size class of the limiting pair): share of steps} (run_health.limit_table)."""
+        return limit_table(self.observables, self.final_packing.radii_m)
 
 
 def _record_columns(rec: dict) -> dict:
@@ -262,6 +272,15 @@ def _holds(s, H, nb, radii) -> bool:
     return bool(np.all(np.isin(want, listed)))
 
 
+def _coordination(st: State, radii) -> np.ndarray:
+    """(N,) contacts per particle (KD-tree overlaps of the state, on the host)."""
+    from .particles import pair_overlaps
+
+    H = np.asarray(st.H)
+    i, j, _ = pair_overlaps(np.asarray(st.s) @ H.T, radii, H)
+    return np.bincount(np.concatenate([i, j]).astype(np.int64), minlength=radii.size)
+
+
 def _pair_keys(idx, N):
     idx = np.asarray(idx)
     ok = idx[0] < N
@@ -277,13 +296,13 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
                    initial_states: Sequence[State] | None = None,
                    initial_ever_keys: Sequence[np.ndarray] | None = None,
                    shard: bool = True, neighbour_geometry: "NeighbourGeometry | None" = None,
-                   compact: bool = True) -> list[RunResult]:
+                   compact: bool = True, stall: StallCheck | None = StallCheck()) -> list[RunResult]:
     """Run B variants (same particle count) as one vmapped computation.
 
     Args:
       packings, params, schedules: one per variant (length B). Parameters are SinterParams.
       cell, stop: shared or one per variant.
-      options: static numerical options (``neck_bending`` needs ``rotations``).
+      options: static numerical options (the neck moments, ``neck_bending``, act only with ``rotations``).
       tangents: optional list (per variant) of SinterParams pytrees with a leading axis of
         directions (k,); derivatives of every observable are returned in ``RunResult.tangents``.
       skin_fraction: neighbour-list skin as a fraction of the mean radius.
@@ -302,12 +321,14 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
         (a tenth of it per particle), and the capacity sets the padding of every pair sum, so
         a variant run alone reproduces its batched run to round-off only with the batch's
         geometry.
+      stall: the stall check (:class:`jaxsinter.run_health.StallCheck`), None to disable.
     Returns:
       one RunResult per variant.
+    Raises:
+      SolverError: a step's CG solve reached ``options.cg_maxiter`` unconverged, or the state is
+        not finite; StallError: the step stayed held by driven pairs (run_health).
     """
     B = len(packings)
-    if options.neck_bending and not options.rotations:
-        raise InputError("options.neck_bending", True, "neck moments act on the spins: set rotations = True")
     if not (len(params) == len(schedules) == B):
         raise InputError("variants", (len(packings), len(params), len(schedules)),
                          "packings, params and schedules must have the same length")
@@ -432,6 +453,8 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     final = {}  # original index -> (state, ever keys) of a variant that left the batch
     n_dev = len(jax.devices()) if shard else 1
     batch_sizes = [B]
+    stalls = StallDetector(stall, [p.radii_m for p in packings])
+    held = ""
 
     def leave(k):
         """Keep the final state, contact keys and tangent of batch position k (current batch)."""
@@ -447,8 +470,10 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
         valid = np.asarray(rec["valid"])
         cols = _record_columns(jax.device_get(rec))
         tcols = _record_columns(jax.device_get(rec_t)) if tan_b is not None else None
+        idx_np = np.asarray(idx_b)
         for k, b in enumerate(active):
-            new = {name: v[k][valid[k]] for name, v in cols.items()}
+            new = limit_particles({name: v[k][valid[k]] for name, v in cols.items()}, idx_np[k])
+            st_k = jax.tree_util.tree_map(lambda x: x[k], state_b)
             for name, v in new.items():
                 rows[b].setdefault(name, []).append(v)
             if tcols is not None:
@@ -456,14 +481,18 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
                     if np.asarray(v).dtype.kind == "f":
                         tan_rows[b].setdefault(name, []).append(np.asarray(v)[k][:, valid[k]])
             if on_chunk is not None and valid[k].any():
-                on_chunk(b, new, jax.tree_util.tree_map(lambda x: x[k], state_b), ever_keys_of(k, idx_b, aux_b))
+                on_chunk(b, new, st_k, ever_keys_of(k, idx_b, aux_b))
             total_steps[b] += valid[k].sum()
+            # after on_chunk, so that a run file keeps the chunk that failed
+            check_chunk(b, new, st_k, options.cg_maxiter, options.cg_tol, options.cg_fixed_iterations)
+            stalls.update(b, new, lambda: _coordination(st_k, packings[b].radii_m))
+            held = limit_summary(new, packings[b].radii_m) or held
         done = np.asarray(aux_b.done) | (total_steps[active] >= max_steps[active])
         frozen = np.asarray(aux_b.frozen)
         if bar is not None:
             last = [r["relative_density"][-1][-1] if r.get("relative_density") and len(r["relative_density"][-1]) else np.nan
                     for r in rows]
-            bar.set_postfix(density=f"{np.nanmean(last):.4f}", steps=int(total_steps.sum()))
+            bar.set_postfix(density=f"{np.nanmean(last):.4f}", steps=int(total_steps.sum()), step_set_by=held)
             frac = min(100, int(100 * np.mean([_progress(rows[b], stops[b], data_list[b]) for b in range(B)])))
             bar.update(max(0, frac - bar.n))
         if done.all():
@@ -543,9 +572,9 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     return results
 
 
-# jax-md's periodic_general displacement takes the current cell as the ``box`` keyword, so one
-# function serves the neighbour lists of every cell; compiled chunks are cached by the options.
-_DISPLACEMENT, _ = space.periodic_general(jnp.eye(3), fractional_coordinates=True)
+# The displacement takes the current cell as the ``box`` keyword, so one function serves the
+# neighbour lists of every cell (not jax-md's periodic_general: see jaxsinter/periodic.py).
+_DISPLACEMENT = fractional_displacement
 
 
 @functools.lru_cache(maxsize=16)
@@ -647,9 +676,11 @@ def _append_final_tangent(tang, st, st_t, data):
 def simulate(packing: Packing, params: SinterParams, schedule: Schedule, cell: CellControl = CellControl(),
              stop: StopCondition = StopCondition(), options: StepOptions = StepOptions(), *, tangents=None,
              dtype=jnp.float64, progress: bool = False, on_chunk: Callable | None = None,
-             initial_state: State | None = None, initial_ever_keys=None) -> RunResult:
+             initial_state: State | None = None, initial_ever_keys=None,
+             stall: StallCheck | None = StallCheck()) -> RunResult:
     """Run one packing (see :func:`simulate_batch`)."""
     return simulate_batch([packing], [params], [schedule], cell, stop, options,
                           tangents=None if tangents is None else [tangents], dtype=dtype, progress=progress,
                           on_chunk=on_chunk, initial_states=None if initial_state is None else [initial_state],
-                          initial_ever_keys=None if initial_ever_keys is None else [initial_ever_keys])[0]
+                          initial_ever_keys=None if initial_ever_keys is None else [initial_ever_keys],
+                          stall=stall)[0]

@@ -68,12 +68,10 @@ def test_unknown_config_key():
         parse_run_config(CONFIG + "[numerics]\ntolerance = 1e-3\n")
 
 
-def test_neck_bending_needs_rotations():
+def test_neck_bending_in_a_config_needs_rotations():
+    # on by default (the engine's default); asking for it explicitly without rotations is an error,
+    # while the engine itself lets the default stand silently inactive when rotations are off
+    assert parse_run_config(CONFIG).options.neck_bending
     assert parse_run_config(CONFIG + "[numerics]\nneck_bending = true\n").options.neck_bending
     with pytest.raises(InputError, match=r"numerics\.neck_bending.*rotations"):
         parse_run_config(CONFIG + "[numerics]\nneck_bending = true\nrotations = false\n")
-    from jaxsinter.engine import StepOptions
-    from jaxsinter.simulate import simulate_batch
-    cfg = parse_run_config(CONFIG)
-    with pytest.raises(InputError, match=r"options\.neck_bending.*rotations"):
-        simulate_batch([cfg.packing], [cfg.params], [cfg.schedule], options=StepOptions(rotations=False, neck_bending=True))

@@ -1,4 +1,4 @@
-"""Free pair, tangential force and Arrhenius checks with known answers (PHYSICS.md section 5)."""
+"""Free pair, tangential force and Arrhenius checks with known answers (docs/physics.md §5)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -7,7 +7,7 @@ from scipy import integrate
 
 from jaxsinter import params as P
 from jaxsinter import rate_problem as rp
-from jaxsinter.engine import StepOptions
+from jaxsinter.engine import LIMIT_KINDS, StepOptions
 from jaxsinter.schedule import isothermal
 from jaxsinter.simulate import CellControl, StopCondition, simulate
 
@@ -23,7 +23,7 @@ def cu_params(T_ref=T_K, eta=0.01):
 
 
 def exact_time(a, a0, R_star, gamma, delta_b, psi=PSI):
-    """t(a) = (16 Delta_b R* gamma)^-1 int_a0^a x^5 / (A + B x) dx (PHYSICS.md section 5)."""
+    """t(a) = (16 Delta_b R* gamma)^-1 int_a0^a x^5 / (A + B x) dx (docs/physics.md §5)."""
     A = 8 * R_star * (1 - np.cos(psi / 2))
     B = np.sin(psi / 2)
     vals = [integrate.quad(lambda x: x**5 / (A + B * x), a0, ai, epsrel=1e-12)[0] for ai in np.atleast_1d(a)]
@@ -38,7 +38,7 @@ def run_pair(R1, R2, a0_rel, t_end, T=T_K, frac=0.005, params=None):
                                                                                 chunk_steps=500))
     o = res.observables
     a = o["neck_ratio"][:-1] * min(R1, R2)
-    return o["time_s"][:-1], a, pk
+    return o["time_s"][:-1], a, o
 
 
 @pytest.mark.parametrize("ratio", [1.0, 3.0])
@@ -50,7 +50,7 @@ def test_free_pair_matches_exact_solution(ratio):
     a0 = 0.01 * R1
     # run until the neck reaches about 0.3 R_min: the exact solution gives the time
     t_end = float(exact_time(0.3 * R1, a0, R_star, 1.72, delta_b)[0])
-    t, a, _ = run_pair(R1, R2, 0.01, t_end)
+    t, a, obs = run_pair(R1, R2, 0.01, t_end)
     t_ex = exact_time(a, a0, R_star, 1.72, delta_b)
     # compare a(t): invert the exact solution on the simulated times
     keep = t > t_end * 1e-4  # at least three decades of time: [1e-4, 1] t_end
@@ -60,7 +60,18 @@ def test_free_pair_matches_exact_solution(ratio):
     rel = np.abs(a[keep] / a_exact - 1)
     assert np.log10(t[keep].max() / t[keep].min()) >= 3.0
     assert rel.max() < 0.005, rel.max()
-    assert np.all(np.isfinite(t_ex))
+    # the same comparison in time, on the exact integral itself (no interpolation grid): t ~ a^6,
+    # so the 0.5 % bound on a allows 6 x 0.5 % in t (measured 0.5 %)
+    assert np.abs(t_ex[keep] / t[keep] - 1).max() < 6 * 0.005
+    # the step controller names the neck (pair 0-1) as what set each step, and its indentation
+    # rate is the free-pair rate (excess 1 up to the 1e-9 regularising drag) once the neck is
+    # above the delta floor (below it, measured 5 at the first step); the last step may land on
+    # the end of the schedule
+    kind, excess = obs["limit_kind"][:-1][keep], obs["limit_excess"][:-1][keep]
+    neck = kind == LIMIT_KINDS.index("neck")
+    assert neck[:-1].all() and LIMIT_KINDS[int(kind[-1])] in ("neck", "breakpoint", "end")
+    assert np.all(obs["limit_i"][:-1][keep][neck] == 0) and np.all(obs["limit_j"][:-1][keep][neck] == 1)
+    np.testing.assert_allclose(excess[neck], 1.0, rtol=1e-6)
 
 
 def test_small_neck_exponent_is_one_sixth():
@@ -72,7 +83,7 @@ def test_small_neck_exponent_is_one_sixth():
 
 
 def test_neck_reaches_literature_value_at_600s():
-    """Cu, R = 15 um, psi = 150 deg, 1050 C: a/R about 0.30 at 600 s (PHYSICS.md section 5)."""
+    """Cu, R = 15 um, psi = 150 deg, 1050 C: a/R about 0.30 at 600 s (docs/physics.md §5)."""
     R = 15e-6
     t, a, _ = run_pair(R, R, 0.01, 600.0, frac=0.01)
     assert abs(a[-1] / R - 0.30) < 0.02, a[-1] / R

@@ -42,17 +42,29 @@ def _check_free_sintering(res, pk, rel_power=1e-6):
     assert (strains.max() - strains.min()) / abs(strains.mean()) < 0.10, strains
     p, d = o["sintering_power_W"][:-1], o["dissipation_W"][:-1]
     assert np.max(np.abs(d - p) / np.abs(p)) < rel_power
-    # mass conservation: density from the cell volume equals the observable
-    assert abs(res.final_packing.relative_density - o["relative_density"][-1]) < 1e-12
+    # mass conservation: the radii are unchanged, and the density (particle volume / det H) follows
+    # from the recorded cell-vector strains, rho = rho_0 exp(-(e_xx + e_yy + e_zz)), up to the cell
+    # shear: exactly at the end with the final cell's shear factor prod |h_k| / H_kk, and within the
+    # second-order shear term at every step (measured 4e-8 at density 0.70, 7e-6 at 0.90)
+    np.testing.assert_array_equal(res.final_packing.radii_m, pk.radii_m)
+    eps_v = o["strain_xx"] + o["strain_yy"] + o["strain_zz"]
+    ratio = pk.relative_density * np.exp(-eps_v) / o["relative_density"]
+    H, H0 = res.final_packing.cell_m, pk.cell_m
+    shear = np.prod(np.linalg.norm(H, axis=0) / np.abs(np.diag(H))) / np.prod(
+        np.linalg.norm(H0, axis=0) / np.abs(np.diag(H0)))
+    assert abs(ratio[-1] * shear - 1) < 1e-10, (ratio[-1], shear)
+    assert np.abs(ratio - 1).max() < 1e-4
 
 
-@pytest.mark.parametrize("neck_bending", [False, True])
+@pytest.mark.parametrize("neck_bending", [True, False], ids=["defaults", "pure-pm"])
 def test_dp3d_packing_free_sintering_partial(cu400, cu_params, neck_bending):
-    """Fast-suite version: 0.6365 -> 0.70 with rotations on (the default), with and without the
-    neck moments (the power balance then includes their dissipation)."""
-    res = _free_run(cu400, cu_params, 0.70, StepOptions(cg_tol=1e-9, neck_bending=neck_bending))
+    """Fast-suite version: 0.6365 -> 0.70 at the default solver settings (rotations and neck
+    moments on, cg_tol 1e-6), and without the neck moments (pure Parhami-McMeeking): every cell
+    stress component < 1e-3 gamma_s / R (the cell rows are solved exactly; with CG on the full
+    system this run reached 2.1e-2), the power balance including the moments' dissipation."""
+    res = _free_run(cu400, cu_params, 0.70, StepOptions(neck_bending=neck_bending))
     assert res.observables["relative_density"][-1] >= 0.70
-    assert res.observables["n_contacts"][0] == 1243  # contacts of the dp3D packing (PHYSICS.md section 2)
+    assert res.observables["n_contacts"][0] == 1243  # contacts of the dp3D packing (docs/physics.md §2.5)
     _check_free_sintering(res, cu400)
 
 
@@ -61,7 +73,7 @@ def test_dp3d_packing_free_sintering_to_090(cu400, cu_params):
     res = _free_run(cu400, cu_params, 0.90, StepOptions(rotations=False, cg_tol=1e-9))
     o = res.observables
     assert o["relative_density"][-1] >= 0.90
-    assert 1600 < o["n_contacts"][-2] < 2000  # about 1 800 at 0.90 (PHYSICS.md section 2)
+    assert 1600 < o["n_contacts"][-2] < 2000  # about 1 800 at 0.90 (docs/physics.md §2.5)
     _check_free_sintering(res, cu400)
 
 

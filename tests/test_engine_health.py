@@ -1,0 +1,72 @@
+"""Runs that cannot go on stop with an error that says why: stalled steps, unconverged solves,
+non-finite states; and every step records what set it."""
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from jaxsinter import params as P
+from jaxsinter.engine import StepOptions
+from jaxsinter.errors import SolverError, StallError
+from jaxsinter.io_packing import load_packing
+from jaxsinter.run_health import StallCheck
+from jaxsinter.schedule import isothermal
+from jaxsinter.simulate import CellControl, StopCondition, simulate
+
+
+T_AL = 1773.0
+# a sub-micron lognormal alumina powder (tests/data/README.md): with pure Parhami-McMeeking
+# contacts a loosely bonded particle rolls against the regularising drag and holds the step
+ALUMINA = Path(__file__).parent / "data" / "alumina_lognormal_n120.h5"
+
+
+@pytest.fixture(scope="module")
+def alumina():
+    return load_packing(ALUMINA), P.params_from_materials([P.ALUMINA], T_ref_K=T_AL, eta=0.01)
+
+
+def _run(pk, pr, opts, steps, check=StallCheck(window_steps=100)):
+    return simulate(pk, pr, isothermal(T_AL, 1e12), CellControl.free(),
+                    StopCondition(density=0.95, max_steps=steps), opts, stall=check)
+
+
+def test_pure_pm_contacts_stall_and_the_error_names_the_holding_pairs(alumina):
+    """Neck moments off: the limiting pairs move ~200x faster than their necks grow (measured
+    median 210-290 over the first 600 steps); the run stops within its first 150 steps with a
+    StallError that names pairs and their particles."""
+    pk, pr = alumina
+    with pytest.raises(StallError) as err:
+        _run(pk, pr, StepOptions(neck_bending=False, chunk_steps=50), 150)
+    msg = str(err.value)
+    assert "stalled" in msg and "neck_bending" in msg
+    pairs = [tuple(int(x) for x in m.split(")")[0].split(", ")) for m in msg.split("gap (")[1:] + msg.split("neck (")[1:]]
+    assert pairs and all(0 <= a < pk.n and 0 <= b < pk.n and a != b for a, b in pairs), msg
+
+
+@pytest.mark.slow
+def test_default_neck_moments_do_not_stall_the_same_powder(alumina):
+    """The same packing at the defaults (neck moments on) runs its 300 steps under the same check
+    and densifies; the steps are set by necks growing at their own pace (median excess < 3)."""
+    pk, pr = alumina
+    res = _run(pk, pr, StepOptions(chunk_steps=100), 300)
+    o = res.observables
+    assert res.n_steps == 300
+    assert o["relative_density"][-1] > pk.relative_density + 0.01
+    assert np.nanmedian(o["limit_excess"][:-1]) < 3.0
+    shares = res.step_limits()
+    assert abs(sum(shares.values()) - 1.0) < 1e-12
+    assert max(shares, key=shares.get)[0] in ("neck", "gap")
+
+
+@pytest.mark.slow
+def test_cg_reaching_maxiter_stops_the_run(alumina):
+    pk, pr = alumina
+    with pytest.raises(SolverError, match="cg_maxiter = 3"):
+        _run(pk, pr, StepOptions(cg_maxiter=3, chunk_steps=5), 10)
+
+
+def test_non_finite_state_stops_the_run(alumina):
+    pk, pr = alumina
+    bad = pr._replace(pair=pr.pair._replace(log_delta_ref=pr.pair.log_delta_ref * np.nan))
+    with pytest.raises(SolverError, match="not finite"):
+        _run(pk, bad, StepOptions(neck_bending=False, chunk_steps=50), 50)  # the stall test's compiled chunk

@@ -1,0 +1,78 @@
+"""The rate solve: exact elimination of the cell unknowns (stress-free at the default tolerance)."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from jaxsinter import params as P
+from jaxsinter import rate_problem as rp
+from jaxsinter.engine import StepOptions
+from jaxsinter.io_dp3d import read_coordinates
+
+from helpers import DP3D_CU400
+
+
+@pytest.fixture(scope="module")
+def cu400():
+    return read_coordinates(DP3D_CU400 / "p400p6365R6p75")
+
+
+def _system(pk, free_mask, bending):
+    pr = P.params_from_materials([P.COPPER], T_ref_K=1373.15, eta=0.01)
+    pp = pr.pair
+    s, H = jnp.asarray(pk.fractional_positions()), jnp.asarray(pk.cell_m)
+    from jaxsinter.particles import pair_overlaps
+
+    i, j, _ = pair_overlaps(pk.positions_m, pk.radii_m * 1.05, pk.cell_m)  # contacts and near gaps
+    idx = jnp.asarray(np.stack([i, j]).astype(np.int32))
+    coeff = lambda mi, mj: (pp.gamma_s[mi, mj], pp.psi[mi, mj], pp.eta[mi, mj], jnp.ones_like(pp.eta[mi, mj]))  # noqa: E731
+    c = rp.build_contacts(s, H, jnp.asarray(pk.radii_m), idx, jnp.asarray(pk.materials), coeff, bending)
+    N, V = pk.n, abs(float(np.linalg.det(pk.cell_m)))
+    L = V ** (1 / 3)
+    eps = rp.regularisation(c, N, 1e-9)
+    fm = jnp.asarray(free_mask, float)
+    b = rp.rhs(c, N, L, V, jnp.zeros(6), fm, True)
+    return c, N, L, eps, fm, b
+
+
+@pytest.mark.parametrize("free_mask,bending", [((1.0,) * 6, True), ((0, 0, 1, 1, 1, 0), False)],
+                         ids=["free-moments", "constrained-layer-pm"])
+def test_cell_rows_hold_to_round_off_at_the_default_tolerance(cu400, free_mask, bending):
+    """At the default cg_tol the 6 cell rows of K u = b hold to round-off (zero cell stress),
+    where CG on the full K leaves them far from it."""
+    c, N, L, eps, fm, b = _system(cu400, free_mask, bending)
+    x0 = rp.Unknowns(jnp.zeros((3, N)), jnp.zeros((3, N)), jnp.zeros(6))
+    K = rp.make_matvec(c, N, L, eps, fm, True)
+    M = rp.block_jacobi(c, N, L, eps, fm, True)
+    tol = StepOptions().cg_tol
+    scale = np.abs(np.asarray(b.e)).max()
+
+    def cell_residual(u):
+        return np.abs(np.asarray(b.e - K(u).e) * np.asarray(fm)).max() / scale
+
+    u, info = rp.solve_rates(c, b, x0, N, L, eps, fm, True, tol, 2000)
+    full, _ = rp.pcg(K, b, x0, M, tol, 2000)
+    # round-off of the sums that form the rows (measured ~1e-15); full-K CG: measured 1e-3 - 1e-2
+    assert cell_residual(u) < 1e-11, cell_residual(u)
+    assert cell_residual(full) > 1e-5, cell_residual(full)
+
+
+@pytest.mark.slow
+def test_eliminated_and_full_solves_agree_when_converged(cu400):
+    """An independent check of the elimination: converged, it and CG on the full K (cell
+    unknowns included) give the same rates."""
+    c, N, L, eps, fm, b = _system(cu400, (1.0,) * 6, True)
+    x0 = rp.Unknowns(jnp.zeros((3, N)), jnp.zeros((3, N)), jnp.zeros(6))
+    K = rp.make_matvec(c, N, L, eps, fm, True)
+    M = rp.block_jacobi(c, N, L, eps, fm, True)
+    tight, ti = rp.solve_rates(c, b, x0, N, L, eps, fm, True, 1e-12, 20000)
+    ref, ri = rp.pcg(K, b, x0, M, 1e-13, 50000)
+    assert float(ri.residual) < 1e-12 and int(ti.iterations) < 20000
+    # compared in the energy norm of K (the dissipation of the velocity difference): CG converges
+    # in it, while single velocities of loosely bonded particles (damping 17 decades below the
+    # mean) and the rigid translation are resolved only by the 1e-9 regularising drag
+    d = jax.tree_util.tree_map(lambda x, y: x - y, tight, ref)
+    energy = lambda v: float(sum(jnp.vdot(x, y) for x, y in zip(v, K(v))))  # noqa: E731
+    rel = np.sqrt(energy(d) / energy(ref))
+    assert rel < 1e-5, rel  # measured 2.0e-6 (free, moments)
+    assert np.abs(np.asarray(d.e)).max() < 1e-6 * np.abs(np.asarray(ref.e)).max(), np.asarray(d.e)
