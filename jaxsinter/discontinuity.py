@@ -1,4 +1,4 @@
-"""Electrode discontinuity: 1 - coverage of the electrode plane by the projected Ni (PHYSICS.md section 6).
+"""Electrode discontinuity: 1 - coverage of the electrode plane by the projected Ni (docs/physics.md §6.2).
 
 Every Ni sphere (centre x_i, radius R_i) is projected along the layer normal (z) onto the
 electrode plane as a disc of radius R_i centred at (x_i, y_i). The discs are rasterised
@@ -203,15 +203,27 @@ def discontinuity_from_arrays(positions_m, radii_m, cell_m, is_ni, *, n_pixels=N
     r_min = float(radii_m[is_ni].min())
     shape = _grid_shape(A, r_min, n_pixels, pixel_size_m)
     cov = rasterise_discs(positions_m[is_ni, :2], radii_m[is_ni], A, shape)
-    pix = area / (shape[0] * shape[1])
+    return discontinuity_of_raster(cov, area, connectivity=connectivity, keep_raster=keep_raster)
+
+
+def discontinuity_of_raster(covered, plane_area_m2: float, *, connectivity: int = 1, periodic: bool = True,
+                            keep_raster: bool = False) -> DiscontinuityResult:
+    """Discontinuity and holes of a (nx, ny) covered raster of the electrode plane (area in m^2);
+    ``periodic``: holes touching across the edges are merged (a periodic cell)."""
+    cov = np.asarray(covered, dtype=bool)
+    pix = float(plane_area_m2) / cov.size
     coverage = float(cov.mean())
-    lab, n = periodic_label(~cov, connectivity)
+    if periodic:
+        lab, n = periodic_label(~cov, connectivity)
+    else:
+        lab, n = ndimage.label(~cov, structure=ndimage.generate_binary_structure(2, connectivity))
     if n:
         counts = np.bincount(lab.ravel(), minlength=n + 1)[1:]
         holes = np.sort(counts.astype(np.float64) * pix)[::-1]
     else:
         holes = np.zeros(0)
-    return DiscontinuityResult(1.0 - coverage, coverage, holes, area, pix, shape, cov if keep_raster else None)
+    return DiscontinuityResult(1.0 - coverage, coverage, holes, float(plane_area_m2), pix, cov.shape,
+                               cov if keep_raster else None)
 
 
 def discontinuity(packing: Packing, ni_material="Ni", **kw) -> DiscontinuityResult:

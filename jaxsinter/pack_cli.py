@@ -21,13 +21,16 @@ CONFIG.toml schema (sizes in µm; every key not listed is an error naming it):
 
 A distribution table:
 
-    type = "lognormal"        # "lognormal" | "uniform" | "histogram" | "cdf"
+    type = "lognormal"        # "lognormal" | "uniform" | "histogram" | "cdf" | "measured"
     quantity = "diameter"     # or "radius"
     median_um = 20.0          # lognormal, with sigma = 0.3
     low_um = 10.0             # uniform, with high_um
     edges_um = [...]          # histogram, with weights = [...] and basis = "number"|"volume"
     sizes_um = [...]          # cdf, with cdf = [...] (fractions) and basis
     truncate_um = [5.0, 63.0] # optional (lognormal, histogram, cdf)
+    particles_csv = "P.csv"   # type = "measured": radii of a `jaxsinter tomo segment` table (border-
+                              # corrected, jaxsinter.tomo.measure); top-level density = "measured"
+                              # then takes the scan's solid fraction
 
 For ``kind = "porous"`` the file also gets a group /pores with the former (pore)
 centres_m (K, 3) and radii_m (K,) and the densities as attributes.
@@ -51,6 +54,7 @@ _DIST_KEYS = {
     "uniform": {"type", "quantity", "low_um", "high_um"},
     "histogram": {"type", "quantity", "edges_um", "weights", "basis", "truncate_um"},
     "cdf": {"type", "quantity", "sizes_um", "cdf", "basis", "truncate_um"},
+    "measured": {"type", "particles_csv"},
 }
 _COMMON = {"kind", "seed", "density", "overlap"}
 _TOP_KEYS = {
@@ -78,6 +82,9 @@ def distribution_from_table(table: dict, where: str) -> SizeDistribution:
         if k not in _DIST_KEYS[kind]:
             raise InputError(f"{where}.{k}", table[k], f"unknown key for type {kind!r}; "
                              f"allowed: {sorted(_DIST_KEYS[kind])}")
+    if kind == "measured":  # a segmentation by `jaxsinter tomo segment` (border-corrected radii)
+        from .tomo.measure import measured_powder
+        return measured_powder(_req(table, "particles_csv", where))[0]
     q = table.get("quantity", "diameter")
     tr = table.get("truncate_um")
     if kind == "lognormal":
@@ -101,6 +108,12 @@ def build_from_config(cfg: dict):
             raise InputError(k, cfg[k], f"unknown key for kind {kind!r}; allowed: {sorted(_TOP_KEYS[kind])}")
     seed = cfg.get("seed", 0)
     density = _req(cfg, "density", "")
+    if density == "measured":  # the solid fraction of the segmented scan of [powder] type "measured"
+        powder = cfg.get("powder", {})
+        if not (isinstance(powder, dict) and powder.get("type") == "measured"):
+            raise InputError("density", density, "'measured' needs [powder] type = \"measured\"")
+        from .tomo.measure import measured_powder
+        density = measured_powder(_req(powder, "particles_csv", "powder"))[1]
     overlap = cfg.get("overlap", DEFAULT_TARGET_OVERLAP_FRACTION)
     if kind == "regular":
         return generate_packing(distribution_from_table(_req(cfg, "powder", ""), "powder"), n=cfg.get("n"),

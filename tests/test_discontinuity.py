@@ -1,4 +1,4 @@
-"""Discontinuity metric against analytic coverage and hole areas (PHYSICS.md section 6)."""
+"""Discontinuity metric against analytic coverage and hole areas (docs/physics.md §6.2)."""
 import numpy as np
 import pytest
 
