@@ -1,14 +1,56 @@
 """Calibration of jaxsinter's diffusion parameters on dilatometry (densification) curves.
 
-Modules:
-  measured   readers of measured runs (CSV) and sample descriptions (JSON), with validation;
-  model      the differentiable forward model: master curve rho(Theta) from the engine +
-             Theta-surrogate (exact for one Arrhenius mechanism) + observation model
-             (thermal expansion alpha, temperature lag tau; off by default);
-  calibrate  loss, optimisers (optax Adam, Levenberg-Marquardt with forward-mode Jacobian),
-             multi-start, covariance, seed spread, identifiability; the engine-tangent
-             Gauss-Newton path for parameters that break the Theta collapse;
-  predict    transfer to another sample without refit (RMS error, uncertainty band);
-  plots, cli (``fitting calibrate|predict|demo``), bench.
+Public API (SI units; the physics behind it: docs/physics.md):
+
+  measured data   read_sample, read_run_csv, MeasuredSample, MeasuredRun
+  master curves   simulate_master_curves, EngineSettings, MasterCurve, observe
+  calibration     run_calibration (config-driven, what ``fitting calibrate`` runs), result_json,
+                  CalibrationResult; the array-level fit is ``fitting.calibrate.calibrate`` (the
+                  name ``fitting.calibrate`` is the module)
+  prediction      run_prediction (config-driven, ``fitting predict``), predict_runs, Prediction,
+                  write_prediction_csv
+  discrepancy     run_discover (config-driven, ``fitting discover``), EFFECTS (the effect
+                  registry); the array-level workflow is ``fitting.discover.discover``
+
+Modules: ``measured`` (readers and validation), ``model`` (the differentiable forward model: the
+master curve rho(Theta) from the engine and the Theta-surrogate, exact for one Arrhenius
+mechanism, plus the observation effects, off by default), ``production`` (engine runs and the
+master-curve cache), ``calibrate`` (loss, Adam then Levenberg-Marquardt, multi-start, covariance,
+seed spread, identifiability), ``quality`` (chi^2 against the stated noise, extrapolation),
+``predict`` (transfer to another sample without refit), ``effects`` (the registry of effects
+the base model leaves out), ``discover`` (the discrepancy workflow; ``discover_cli``,
+``discover_plots``), ``importer`` (``fitting import``:
+dilatometry exports to the project's CSV and sample JSON), ``plots``, ``cli`` (``fitting
+calibrate|predict|import|demo``), ``bench``.
+
+Names are resolved on first use, so ``import fitting`` stays cheap and the command line
+imports only what a command needs. Importing any module of ``fitting`` imports ``jaxsinter``,
+which switches JAX to float64 first.
 """
-from .measured import MeasuredRun, MeasuredSample, read_run_csv, read_sample  # noqa: F401
+import importlib
+
+_WHERE = {
+    "MeasuredRun": "measured", "MeasuredSample": "measured", "read_run_csv": "measured",
+    "read_sample": "measured",
+    "EngineSettings": "production", "simulate_master_curves": "production",
+    "MasterCurve": "model", "observe": "model",
+    "CalibrationResult": "calibrate", "result_json": "calibrate",
+    "run_calibration": "calibrate",
+    "Prediction": "predict", "predict_runs": "predict", "run_prediction": "predict",
+    "write_prediction_csv": "predict",
+    "run_discover": "discover_cli", "EFFECTS": "effects",
+}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'fitting' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    globals()[name] = value  # resolve once
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -235,4 +235,17 @@ def run(quick: bool = False) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(run("--quick" in sys.argv), indent=2, default=float))
+    import argparse
+
+    from jaxsinter.bench import machine
+
+    ap = argparse.ArgumentParser(prog="python -m fitting.bench", description="calibration benchmarks")
+    ap.add_argument("--json", help="write the results to this JSON file")
+    ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
+    args = ap.parse_args()
+    text = json.dumps({"benchmark": "calibration", "machine": machine(), **run(quick=args.quick)}, indent=2,
+                      default=float)
+    print(text)
+    if args.json:
+        with open(args.json, "w") as f:
+            f.write(text)

@@ -47,10 +47,12 @@ import optax
 
 from jaxsinter.errors import InputError
 
+from . import effects
 from . import model as mdl
+from . import quality
 
 IDENTIFIABILITY = dict(rcond=1e-5, max_abs_corr=0.999,
-                       max_rel_se={"Q_b": 0.25, "log_delta_ref": 0.5, "alpha": 1.0, "tau": 1.0})
+                       max_rel_se={n: p.max_rel_se for n, p in mdl.PARAMETERS.items() if p.max_rel_se is not None})
 
 
 # --------------------------------------------------------------------------------------------
@@ -92,6 +94,12 @@ class Problem:
         self.T_ref = float(T_ref)
         self.runs = list(runs)
         use_strain = strain_weight > 0 and all(r.strain_axial is not None for r in runs)
+        # residuals are divided by each run's stated density_uncertainty (1 where none is stated)
+        self.stated_sigma = stated_sigma(runs)
+        sig = [1.0 if self.stated_sigma is None else float(r.density_uncertainty) for r in runs]
+        self.sigma = np.concatenate([np.full(r.n * (3 if use_strain else 1), s) for r, s in zip(runs, sig)])
+        self.n_density = [r.n for r in runs]
+        self.use_strain = use_strain
         data = [(jnp.asarray(r.time_s), jnp.asarray(r.temperature_K), jnp.asarray(r.relative_density),
                  None if r.strain_axial is None else jnp.asarray(r.strain_axial),
                  None if r.strain_radial is None else jnp.asarray(r.strain_radial)) for r in runs]
@@ -100,17 +108,33 @@ class Problem:
         def residual(x, marr):
             p = to_physical(x, names, self.fixed)
             out = []
-            for t, T, rho, ax, rad in data:
+            for (t, T, rho, ax, rad), s in zip(data, sig):
                 o = mdl.observe(marr, t, T, p, T_ref, with_strains=use_strain)
-                out.append(o["relative_density"] - rho)
+                out.append((o["relative_density"] - rho) / s)
                 if use_strain:
-                    out.append(strain_weight * (o["strain_axial"] - ax))
-                    out.append(strain_weight * (o["strain_radial"] - rad))
+                    out.append(strain_weight * (o["strain_axial"] - ax) / s)
+                    out.append(strain_weight * (o["strain_radial"] - rad) / s)
             return jnp.concatenate(out)
 
+        def thetas(x, marr):
+            p = to_physical(x, names, self.fixed)
+            return [mdl.observe(marr, t, T, p, T_ref)["theta"] for t, T, *_ in data]
+
         self.residual = jax.jit(residual)
+        self.thetas = jax.jit(thetas)
         self.jacobian = jax.jit(jax.jacfwd(residual))
         self._adam = {}
+
+    def density_residual(self, r_weighted) -> np.ndarray:
+        """Unweighted density residuals (model - measured) of every run from the weighted vector."""
+        r = np.asarray(r_weighted) * self.sigma
+        if not self.use_strain:
+            return r
+        out, i = [], 0
+        for n in self.n_density:
+            out.append(r[i:i + n])
+            i += 3 * n
+        return np.concatenate(out)
 
     def res_and_jac(self, marr):
         return lambda x: (np.asarray(self.residual(jnp.asarray(x), marr)), np.asarray(self.jacobian(jnp.asarray(x), marr)))
@@ -139,6 +163,15 @@ class Problem:
             self._adam[steps] = jax.jit(run)
         bx, f0, bf = self._adam[steps](jnp.asarray(x0, float), marr)
         return np.asarray(bx), dict(loss_start=float(f0), loss_end=float(bf), steps=steps)
+
+
+def stated_sigma(runs):
+    """The runs' stated density_uncertainty (a float, or a list when it differs between runs);
+    None unless every run states one."""
+    s = [r.density_uncertainty for r in runs]
+    if any(v is None for v in s):
+        return None
+    return float(s[0]) if all(v == s[0] for v in s) else [float(v) for v in s]
 
 
 def make_residual_fn(runs, master: mdl.MasterCurve, names, fixed: dict, T_ref: float,
@@ -225,7 +258,7 @@ def identifiability(names, x, cov, rcond) -> dict:
         val = x[i] if n != "log_delta_ref" else 1.0  # ln Delta: SE is already relative
         thr = IDENTIFIABILITY["max_rel_se"].get(n, 1.0)
         rel = se[i] / max(abs(val), 1e-300)
-        if n in ("alpha", "tau"):
+        if mdl.PARAMETERS[n].max_rel_se is None:
             continue  # may legitimately be ~0; covered by the rank/correlation checks
         if rel > thr:
             flags.append(f"{n} not identifiable: relative standard error {rel:.3g} > {thr:g}")
@@ -267,7 +300,9 @@ class FitResult:
     n_data: int
     identifiability: dict
     starts: list
-    residual: np.ndarray
+    residual: np.ndarray  # density residuals (model - measured), unweighted
+    residual_weighted: np.ndarray = None  # all residuals divided by the stated uncertainty
+    quality: dict = dataclasses.field(default_factory=dict)  # lack of fit, unphysical values, extrapolation
 
     def correlation(self, a, b):
         c = np.asarray(self.identifiability["correlation"])
@@ -304,7 +339,24 @@ def fit_master(runs, master: mdl.MasterCurve, names, initial: dict, fixed: dict,
     ident = identifiability(names, x, cov, rcond)
     if warn and not ident["identifiable"]:
         warnings.warn("calibration: " + "; ".join(ident["flags"]), UserWarning, stacklevel=2)
-    return FitResult(names, x, to_physical(x, names, fixed), cov, se, s2, int(r.size), ident, report, r)
+    values = to_physical(x, names, fixed)
+    q = fit_quality(pb, x, r, marr, master, values, names)
+    if warn and q["warnings"]:
+        warnings.warn("calibration: " + "; ".join(q["warnings"]), UserWarning, stacklevel=2)
+    return FitResult(names, x, values, cov, se, s2, int(r.size), ident, report, pb.density_residual(r), r, q)
+
+
+def fit_quality(pb: Problem, x, r_weighted, marr, master, values, names) -> dict:
+    """Lack of fit against the stated noise, unphysical values and points beyond the master curve."""
+    lof = quality.lack_of_fit(r_weighted, len(names), pb.stated_sigma)
+    thetas = [np.asarray(th) for th in pb.thetas(jnp.asarray(x), marr)]
+    ext = quality.extrapolation_report([run.name for run in pb.runs], thetas, float(master.log_theta[-1]))
+    unphys = quality.unphysical(values, names)
+    warns = ([lof["warning"]] if lof.get("warning") else []) + unphys
+    w = quality.extrapolation_warning(ext)
+    if w:
+        warns.append(w)
+    return dict(lack_of_fit=lof, unphysical=unphys, extrapolation=ext, warnings=warns)
 
 
 # --------------------------------------------------------------------------------------------
@@ -323,6 +375,13 @@ class CalibrationResult:
     runs: list
     n_simulations: int
     timings: dict
+
+    def rms_per_run(self) -> dict:
+        out, i = {}, 0
+        for r in self.runs:
+            out[r.name] = float(np.sqrt(np.mean(self.fit.residual[i:i + r.n] ** 2)))
+            i += r.n
+        return out
 
     def summary(self) -> dict:
         names = self.fit.names
@@ -350,9 +409,20 @@ class CalibrationResult:
         corr = {}
         if "log_delta_ref" in names and "Q_b" in names:
             corr["log_delta_ref,Q_b"] = self.fit.correlation("log_delta_ref", "Q_b")
+        q = self.fit.quality
+        warns = list(q.get("warnings", [])) + (["calibration: " + f for f in self.fit.identifiability["flags"]])
+        schedule = {r.name: r.schedule_check for r in self.runs if r.schedule_check is not None}
         return dict(parameters=out, fixed=fixed, T_ref_K=self.T_ref, correlation=corr,
+                    warnings=warns, lack_of_fit=q.get("lack_of_fit"), unphysical=q.get("unphysical", []),
+                    extrapolation=q.get("extrapolation"),
+                    rms_residual_density_per_run=self.rms_per_run(),
+                    temperature=dict(used="the measured temperature column of each run",
+                                     declared_schedule_minus_measured=schedule or None),
+                    standard_errors_note=(quality.MODEL_ERROR_NOTE if (q.get("lack_of_fit") or {}).get("poor_fit")
+                                          else "Gauss-Newton (scaled by the reduced chi^2) and packing-seed spread"),
                     rms_residual_density=float(np.sqrt(np.mean(self.fit.residual**2))),
-                    sigma_estimate=float(np.sqrt(self.fit.s2)), n_data=self.fit.n_data,
+                    sigma_estimate=float(np.sqrt(np.sum(self.fit.residual**2) / max(self.fit.residual.size - len(names), 1))),
+                    n_data=self.fit.n_data,
                     identifiability={k: v for k, v in self.fit.identifiability.items() if k != "correlation"},
                     convergence=dict(starts=[dict(start=s["start"], x=s["x"], loss=s["loss"],
                                                   lm_iterations=s["lm"]["iterations"], converged=s["lm"]["converged"],
@@ -472,11 +542,13 @@ def engine_gauss_newton(packing, runs, params, names, max_iter: int = 4, options
 # --------------------------------------------------------------------------------------------
 # configuration files (TOML) and the end-to-end calibration
 # --------------------------------------------------------------------------------------------
+EFFECT_CONFIG_KEYS = {p.config_key: n for n, p in mdl.PARAMETERS.items() if p.config_key}  # key -> parameter
 CONFIG_SECTIONS = {
     "data": {"sample", "runs"},
-    "model": {"T_ref_K", "gamma_s_J_m2", "psi_deg", "eta", "fit", "alpha_per_K", "tau_s"},
-    "initial": {"delta_ref_m6_per_J_s", "Q_b_kJ_per_mol", "alpha_per_K", "tau_s"},
-    "simulation": {"seeds", "n_particles", "max_delta_fraction", "stop_density", "cache_dir"},
+    "model": {"T_ref_K", "gamma_s_J_m2", "psi_deg", "eta", "fit", *EFFECT_CONFIG_KEYS},
+    "initial": {"delta_ref_m6_per_J_s", "Q_b_kJ_per_mol", *EFFECT_CONFIG_KEYS},
+    "discover": {"candidates", "margin_bic", "margin_held_out", "max_autocorr_z", "masters_file"},
+    "simulation": {"seeds", "n_particles", "max_delta_fraction", "step_options", "stop_density", "cache_dir"},
     "fit": {"adam_steps", "lm_max_iter", "strain_weight"},
     "band": {"n_draws", "level"},
 }
@@ -508,18 +580,23 @@ def load_config(path) -> dict:
     return cfg
 
 
-def engine_settings(cfg: dict) -> "mdl.EngineSettings":
+def engine_settings(cfg: dict, T_ref_K: float | None = None) -> "mdl.EngineSettings":
+    """EngineSettings of a config; ``T_ref_K`` (chosen from the data) where [model] gives none."""
+    from .production import step_options_from_config
+
     m, s = cfg.get("model", {}), cfg.get("simulation", {})
     cache = s.get("cache_dir", "")
     cache = "" if cache == "none" else (cache or mdl.default_cache_dir())
     n = int(s.get("n_particles", 0)) or None
-    T_ref = float(m.get("T_ref_K", 1323.0))
+    T_ref = float(m.get("T_ref_K", T_ref_K if T_ref_K is not None else 1323.0))
     from jaxsinter.schedule import check_kelvin
 
     check_kelvin("[model].T_ref_K", T_ref)
+    opts = step_options_from_config(s.get("step_options", {}))
+    if "max_delta_fraction" in s:
+        opts = opts._replace(max_delta_fraction=float(s["max_delta_fraction"]))
     return mdl.EngineSettings(gamma_s=float(m.get("gamma_s_J_m2", 1.72)), psi_deg=float(m.get("psi_deg", 146.0)),
-                              eta=float(m.get("eta", 0.01)), T_ref_K=T_ref, n_particles=n,
-                              max_delta_fraction=float(s.get("max_delta_fraction", 0.05)),
+                              eta=float(m.get("eta", 0.01)), T_ref_K=T_ref, n_particles=n, options=opts,
                               stop_density=float(s.get("stop_density", 0.92)), cache_dir=cache)
 
 
@@ -531,8 +608,14 @@ def initial_values(cfg: dict) -> dict:
     q = float(i.get("Q_b_kJ_per_mol", 100.0))
     if not (np.isfinite(q) and 0 < q < 2000):
         raise InputError("[initial].Q_b_kJ_per_mol", q, "must be in (0, 2000) kJ/mol (kJ, not J)")
-    return dict(log_delta_ref=math.log(d), Q_b=q * 1e3, alpha=float(i.get("alpha_per_K", m.get("alpha_per_K", 0.0))),
-                tau=float(i.get("tau_s", m.get("tau_s", 0.0))))
+    out = dict(log_delta_ref=math.log(d), Q_b=q * 1e3)
+    fitted = set(m.get("fit", ()))
+    for e in effects.EFFECTS.values():  # an effect given a value or fitted starts at its null values
+        given = {n: float(i.get(p.config_key, m[p.config_key] if p.config_key in m else p.default))
+                 for n, p in e.parameters.items()}
+        if fitted & set(given) or any(p.config_key in i or p.config_key in m for p in e.parameters.values()):
+            out.update(given)
+    return out
 
 
 def run_calibration(cfg: dict | str, log=print) -> CalibrationResult:
@@ -543,27 +626,79 @@ def run_calibration(cfg: dict | str, log=print) -> CalibrationResult:
 
     if not isinstance(cfg, dict):
         cfg = load_config(cfg)
+    from .measured import reference_temperature
+
     t0 = time.time()
     sample = read_sample(cfg["data"]["sample"], cfg["data"].get("runs"))
-    st = engine_settings(cfg)
+    T_choice = None
+    if "T_ref_K" not in cfg.get("model", {}):
+        T_choice = reference_temperature(sample.runs)
+        if log:
+            log(f"T_ref = {T_choice['T_ref_K']:g} K: {T_choice['why']}")
+    st = engine_settings(cfg, None if T_choice is None else T_choice["T_ref_K"])
     seeds = [int(s) for s in cfg.get("simulation", {}).get("seeds", [11, 12, 13])]
     if len(seeds) < 1:
         raise InputError("[simulation].seeds", seeds, "need at least one packing seed")
     rho_max = max(float(r.relative_density.max()) for r in sample.runs)
     if st.stop_density < rho_max + 0.02:
-        st = dataclasses.replace(st, stop_density=min(0.97, rho_max + 0.04))
-    masters = mdl.simulate_master_curves(sample.meta, seeds, st, log=log)
-    t1 = time.time()
+        st = dataclasses.replace(st, stop_density=min(STOP_DENSITY_MAX, rho_max + 0.04))
     names = tuple(cfg.get("model", {}).get("fit", ["log_delta_ref", "Q_b"]))
     init = initial_values(cfg)
     fit = cfg.get("fit", {})
-    res = calibrate(sample.runs, masters, names, init, {}, st.T_ref_K, seeds=seeds, n_simulations=len(masters),
-                    timings=dict(simulate_s=t1 - t0), adam_steps=int(fit.get("adam_steps", 150)),
-                    lm_max_iter=int(fit.get("lm_max_iter", 60)), strain_weight=float(fit.get("strain_weight", 0.0)))
+    kw = dict(adam_steps=int(fit.get("adam_steps", 150)), lm_max_iter=int(fit.get("lm_max_iter", 60)),
+              strain_weight=float(fit.get("strain_weight", 0.0)))
+    runs, excluded, sim_s, masters = list(sample.runs), {}, 0.0, None
+    for attempt in range(4):  # up to two extensions of the master curves, then one exclusion
+        if masters is None:
+            ts = time.time()
+            masters = mdl.simulate_master_curves(sample.meta, seeds, st, log=log)
+            sim_s += time.time() - ts
+        if log:
+            log(f"fitting {list(names)} on {len(runs)} run(s), {sum(r.n for r in runs)} points")
+        res = calibrate(runs, masters, names, init, {}, st.T_ref_K, seeds=seeds, n_simulations=len(masters),
+                        timings=dict(simulate_s=sim_s), warn=False, **kw)
+        ext = res.fit.quality["extrapolation"]
+        if excluded or not any(v["n_beyond"] for v in ext.values()):
+            break  # covered, or excluded once already (what is left beyond is reported)
+        if st.stop_density < STOP_DENSITY_MAX - 1e-9:  # extend the master curves and refit
+            st = dataclasses.replace(st, stop_density=min(STOP_DENSITY_MAX, st.stop_density + 0.5 * (1 - st.stop_density)))
+            masters = None
+            if log:
+                log(f"{quality.extrapolation_warning(ext)}: extending the simulation to density {st.stop_density:.3f}")
+            continue
+        # at the stop-density cap: the points beyond the master curve leave the fit (reported)
+        runs = [_truncate(r, v["first_index"], excluded) for r, v in zip(runs, ext.values())]
+        if log:
+            log(f"excluding the points beyond the simulated master curve: {excluded}")
+    res.excluded_beyond_master = excluded
+    for w in res.fit.quality["warnings"] + ["calibration: " + f for f in res.fit.identifiability["flags"]] + (
+            [excluded_warning(excluded, st.stop_density)] if excluded else []):
+        warnings.warn(w, UserWarning, stacklevel=2)
     res.timings["total_s"] = time.time() - t0
     res.sample = sample
     res.settings = st
+    res.T_ref_choice = T_choice
     return res
+
+
+STOP_DENSITY_MAX = 0.975  # master curves are extended at most to this density
+
+
+def excluded_warning(excluded: dict, stop_density: float) -> str:
+    return (f"fit points excluded beyond the simulated master curve (simulated to density {stop_density:.3f}): "
+            + ", ".join(f"{k}: {n}" for k, n in excluded.items()))
+
+
+def _truncate(run, first_index, excluded: dict):
+    """The run without its points from ``first_index`` on (None: unchanged); logs the count."""
+    if first_index is None:
+        return run
+    excluded[run.name] = excluded.get(run.name, 0) + run.n - int(first_index)
+    k = max(int(first_index), 2)
+    cut = lambda a: None if a is None else a[:k]
+    return dataclasses.replace(run, time_s=run.time_s[:k], temperature_K=run.temperature_K[:k],
+                               relative_density=run.relative_density[:k], strain_axial=cut(run.strain_axial),
+                               strain_radial=cut(run.strain_radial))
 
 
 def result_json(res: CalibrationResult) -> dict:
@@ -574,8 +709,13 @@ def result_json(res: CalibrationResult) -> dict:
     vals = np.array([[f.values[n] for n in names] for f in res.per_seed])
     seed_cov = np.cov(vals.T, ddof=1).reshape(len(names), len(names)) if len(res.per_seed) > 1 else np.zeros((len(names),) * 2)
     out = res.summary()
+    excluded = getattr(res, "excluded_beyond_master", {})
+    if excluded:
+        out["warnings"].append(excluded_warning(excluded, res.settings.stop_density))
     out.update(names=list(names), covariance_gauss_newton=cov.tolist(), covariance_seed=seed_cov.tolist(),
                n_seeds=len(res.per_seed),
-               engine=dataclasses.asdict(getattr(res, "settings", mdl.EngineSettings())),
-               sample=getattr(getattr(res, "sample", None), "path", ""))
+               engine=getattr(res, "settings", mdl.EngineSettings()).to_json(),
+               sample=getattr(getattr(res, "sample", None), "path", ""),
+               T_ref_choice=getattr(res, "T_ref_choice", None),
+               excluded_beyond_master_curve=excluded)
     return out

@@ -1,7 +1,8 @@
-"""Command line: ``fitting calibrate|predict|demo``.
+"""Command line: ``fitting calibrate|predict|import|demo``.
 
   fitting calibrate CONFIG.toml --out RESULT.json [--png FIG.png]
   fitting predict CONFIG.toml --params RESULT.json --out PRED.csv [--png FIG.png]
+  fitting import EXPORT.csv... --heating-rate R... --temperature-unit C|K --name NAME --out DIR
   fitting demo [--out DIR]     calibrate on data_synthetic/, predict the porous sample, figure
 """
 from __future__ import annotations
@@ -15,7 +16,10 @@ import time
 
 import jax
 
-DATA = pathlib.Path(__file__).resolve().parent.parent / "data_synthetic"
+# The bundled synthetic data: inside the package when installed from a wheel (setup.py copies the
+# repository's top-level data_synthetic/ there), else that top-level folder (checkout, editable install).
+_HERE = pathlib.Path(__file__).resolve().parent
+DATA = _HERE / "data_synthetic" if (_HERE / "data_synthetic").is_dir() else _HERE.parent / "data_synthetic"
 
 
 def _dump(obj, path):
@@ -36,8 +40,14 @@ def cmd_calibrate(cfg, out, png=None):
     p = d["parameters"]
     print(f"Delta_ref = {p['delta_ref']['value']:.4g} m^6/J/s (rel. SE {p['delta_ref']['relative_se_total']:.3f}), "
           + (f"Q_b = {p['Q_b_kJ_per_mol']['value']:.2f} +- {p['Q_b_kJ_per_mol']['se_total']:.2f} kJ/mol" if "Q_b_kJ_per_mol" in p else ""))
-    if not d["identifiability"]["identifiable"]:
-        print("WARNING: " + "; ".join(d["identifiability"]["flags"]))
+    lof = d["lack_of_fit"]
+    rms = ", ".join(f"{k} {v:.4f}" for k, v in d["rms_residual_density_per_run"].items())
+    chi = "not available (no density_uncertainty stated)" if lof["chi2_reduced"] is None else f"{lof['chi2_reduced']:.3g}"
+    print(f"RMS density residual per run: {rms}; reduced chi^2 {chi} ({lof['dof']} dof)")
+    for w in d["warnings"]:
+        print("WARNING: " + w)
+    if lof.get("poor_fit"):
+        print("NOTE: " + d["standard_errors_note"])
     print(f"wrote {out} and {png}")
     return res, d
 
@@ -52,6 +62,8 @@ def cmd_predict(cfg, params, out, png=None, override=None):
     png = png or str(pathlib.Path(out).with_suffix(".png"))
     plots.plot_prediction(pred).savefig(png, dpi=120)
     print(f"RMS density error: {pred.rms}")
+    for w in pred.summary()["warnings"]:
+        print("WARNING: " + w)
     print(f"wrote {out}, {pathlib.Path(out).with_suffix('.json')} and {png}")
     return pred
 
@@ -98,6 +110,12 @@ def main(argv=None):
     p.add_argument("--png", default=None)
     d = sub.add_parser("demo", help="calibrate on data_synthetic, predict the porous sample, write the figure")
     d.add_argument("--out", default="fitting_demo")
+    from .importer import add_parser as add_import_parser, run_cli as run_import
+
+    add_import_parser(sub)
+    from .discover_cli import add_parser as add_discover_parser, cmd_discover
+
+    add_discover_parser(sub)
     a = ap.parse_args(argv)
     from jaxsinter.errors import InputError
 
@@ -106,7 +124,11 @@ def main(argv=None):
             cmd_calibrate(a.config, a.out, a.png)
         elif a.cmd == "predict":
             cmd_predict(a.config, a.params, a.out, a.png)
-        else:
+        elif a.cmd == "import":
+            run_import(a)
+        elif a.cmd == "discover":
+            cmd_discover(a.config, a.out, a.plot)
+        elif a.cmd == "demo":
             cmd_demo(a.out)
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)

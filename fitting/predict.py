@@ -5,6 +5,10 @@ calibrated (ln Delta_ref, Q_b, ...) map the measured schedules to Theta. The pre
 seed mean; the band combines parameter uncertainty (draws from the Gauss-Newton covariance plus
 the seed-to-seed covariance of the calibration, x (1 + 1/k)) and the realisation spread of the
 predicted sample (every draw is evaluated on every seed's master curve).
+
+A predicted point whose Theta lies beyond the end of a simulated master curve is outside what
+the engine computed: it is flagged per run (``beyond_master_curve``), warned about, and marked in
+the CSV; the master curve's bounded extension keeps its density below 1.
 """
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ import dataclasses
 import json
 import pathlib
 import time
+import warnings
 
 import jax.numpy as jnp
 import numpy as np
@@ -20,6 +25,7 @@ import numpy as np
 from jaxsinter.errors import InputError
 
 from . import model as mdl
+from . import quality
 from .calibrate import engine_settings, load_config
 from .measured import read_sample
 
@@ -38,9 +44,17 @@ class Prediction:
     masters: list
     level: float
     timings: dict
+    beyond: list = dataclasses.field(default_factory=list)  # (n,) bool per run: Theta beyond a master curve
+
+    def extrapolation(self) -> dict:
+        return {r.name: dict(n_beyond=int(b.sum()), n=int(b.size), first_index=int(np.argmax(b)) if b.any() else None)
+                for r, b in zip(self.runs, self.beyond)}
 
     def summary(self) -> dict:
+        ext = self.extrapolation()
+        w = quality.extrapolation_warning(ext, "predicted points")
         return dict(rms_density_error=self.rms, params=self.params, band_level=self.level,
+                    beyond_master_curve=ext, warnings=[w] if w else [],
                     runs=[r.name for r in self.runs],
                     max_band_halfwidth={r.name: float(np.max(hi - lo) / 2) for r, lo, hi in
                                         zip(self.runs, self.band_lo, self.band_hi)},
@@ -80,11 +94,13 @@ def predict_runs(runs, masters, values: dict, T_ref: float, cov=None, names=(), 
             v = dict(values)
             v.update({n: float(x[i]) for i, n in enumerate(names)})
             draws.append(v)
-    pred, per, lo, hi, rms = [], [], [], [], {}
+    pred, per, lo, hi, rms, beyond = [], [], [], [], {}, []
     sq = []
     for r in runs:
         t, T = jnp.asarray(r.time_s), jnp.asarray(r.temperature_K)
-        ps = np.array([np.asarray(mdl.observe(a, t, T, values, T_ref)["relative_density"]) for a in arrs])
+        obs = [mdl.observe(a, t, T, values, T_ref) for a in arrs]
+        ps = np.array([np.asarray(o["relative_density"]) for o in obs])
+        beyond.append(np.any([quality.beyond_master(o["theta"], m.log_theta[-1]) for o, m in zip(obs, masters)], axis=0))
         mean = ps.mean(axis=0)
         allc = np.array([np.asarray(mdl.observe(a, t, T, v, T_ref)["relative_density"]) for v in draws for a in arrs])
         q = (1 - level) / 2
@@ -96,8 +112,12 @@ def predict_runs(runs, masters, values: dict, T_ref: float, cov=None, names=(), 
         rms[r.name] = float(np.sqrt(np.mean(e**2)))
         sq.append(e**2)
     rms["all"] = float(np.sqrt(np.mean(np.concatenate(sq))))
-    return Prediction(list(runs), pred, per, lo, hi, rms, dict(values), list(masters), level,
-                      dict(predict_s=time.time() - t0))
+    out = Prediction(list(runs), pred, per, lo, hi, rms, dict(values), list(masters), level,
+                     dict(predict_s=time.time() - t0), beyond)
+    w = quality.extrapolation_warning(out.extrapolation(), "predicted points")
+    if w:
+        warnings.warn("prediction: " + w, UserWarning, stacklevel=2)
+    return out
 
 
 def parameter_covariance(res_json: dict) -> np.ndarray:
@@ -149,9 +169,10 @@ def write_prediction_csv(pred: Prediction, path) -> None:
         w = csv.writer(f)
         w.writerow(["run", "time_s", "temperature_K", "measured_relative_density", "predicted_relative_density",
                     f"band_lo_{int(round(pred.level * 100))}", f"band_hi_{int(round(pred.level * 100))}",
-                    "seed_min", "seed_max"])
-        for r, m, lo, hi, ps in zip(pred.runs, pred.predicted, pred.band_lo, pred.band_hi, pred.per_seed):
+                    "seed_min", "seed_max", "beyond_master_curve"])
+        for r, m, lo, hi, ps, b in zip(pred.runs, pred.predicted, pred.band_lo, pred.band_hi, pred.per_seed,
+                                       pred.beyond):
             for i in range(r.n):
                 w.writerow([r.name, f"{r.time_s[i]:.3f}", f"{r.temperature_K[i]:.3f}", f"{r.relative_density[i]:.6f}",
                             f"{m[i]:.6f}", f"{lo[i]:.6f}", f"{hi[i]:.6f}", f"{ps[:, i].min():.6f}",
-                            f"{ps[:, i].max():.6f}"])
+                            f"{ps[:, i].max():.6f}", int(b[i])])

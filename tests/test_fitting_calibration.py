@@ -24,8 +24,9 @@ Q_b/true = 1.0048 (SE 0.51 kJ/mol), sigma 0.0019; (b) N_FIT = 80, seeds 11-13: l
 +0.242 (1.28 se_total, seed spread 0.164), Q_b 106.5 kJ/mol (1.19 se_total); porous RMS with
 the own realisation 0.0021 (Delta_ref x2: 0.036), with independent seeds at N = 80 0.0104
 (Delta_ref x2: 0.053) - so RMS < 0.005 is not reachable with independent seeds at this N.
-The end densities of the noise-free data (max_delta_fraction 0.03 at generation) are
-reproduced by the current default 0.05 within 0.0011 (regular) on the same packing.
+The end densities of the noise-free data (made with the engine defaults of commit 7ee2fbf,
+max_delta_fraction 0.05, data_synthetic/make_data.py GENERATION_OPTIONS) are reproduced by the
+current engine at the same step within 0.0011 (regular) on the same packing.
 
 All simulations are shared through module-scoped fixtures (one ``simulate_batch`` per sample and
 seed set); the same N_FIT and seeds as notebooks/calibration.ipynb are used so that the notebook
@@ -118,9 +119,9 @@ def transfer_fit(truth, fitter_masters, samples):
 
 
 def test_own_realisation_reproduces_the_noise_free_data(truth, own_masters):
-    """The current engine (default max_delta_fraction 0.05) reproduces the data generator's
-    noise-free end densities (made with max_delta_fraction 0.03 and an older engine) on the same
-    packing: the step control does not matter at the noise level."""
+    """The current engine reproduces the data generator's noise-free end densities on the same
+    packing (made by the engine of commit 7ee2fbf at the same step settings, max_delta_fraction
+    0.05): the engine changes since then do not matter at the noise level."""
     for m, sample in zip(own_masters, ("regular", "porous")):
         for run, v in truth["samples"][sample].items():
             rho = float(mdl.master_at_theta(m[0].arrays(), v["theta_end_m6_per_J"]))
@@ -159,7 +160,20 @@ def test_transfer_with_independent_seeds_truth_within_two_se_total(transfer_fit,
     # and the error model is not absurdly loose: below a factor ~1.6 on Delta, < 15 kJ/mol on Q_b
     assert p["log_delta_ref"]["se_total"] < 0.5
     assert p["Q_b"]["se_total"] < 15e3
-    assert -1 < d["correlation"]["log_delta_ref,Q_b"] < 1
+    # the reported Delta_ref-Q_b correlation, measured independently by profiling: refit ln Delta_ref
+    # with Q_b held at Q +- se(Q) on the same master curve; for a locally quadratic loss the refit
+    # moves ln Delta_ref by corr * se(ln Delta) per se(Q) (conditional mean of a Gaussian)
+    corr = d["correlation"]["log_delta_ref,Q_b"]
+    se_l, se_q = p["log_delta_ref"]["se_gauss_newton"], p["Q_b"]["se_gauss_newton"]
+    q_hat, l_hat = p["Q_b"]["value"], p["log_delta_ref"]["value"]
+    profile = [cal.fit_master(res.runs, res.mean_master, ("log_delta_ref",), {"log_delta_ref": l_hat},
+                              {"Q_b": q_hat + sign * se_q}, res.T_ref, warn=False).values["log_delta_ref"]
+               for sign in (1.0, -1.0)]
+    corr_profile = (profile[0] - profile[1]) / (2.0 * se_l)
+    print(f"  correlation ln Delta_ref-Q_b: reported {corr:+.4f}, by profiling {corr_profile:+.4f}")
+    assert abs(corr_profile - corr) < 0.05, (corr, corr_profile)
+    # positive: a higher Q_b slows the ramps below T_ref, which a higher Delta_ref makes up for
+    assert corr > 0.1, corr
     assert d["convergence"]["n_reached_best"] >= 2
 
 

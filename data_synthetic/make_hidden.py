@@ -1,0 +1,300 @@
+"""Hidden-effect "measured" data for the discrepancy workflow (``fitting discover``), rerunnable.
+
+    python data_synthetic/make_hidden.py            # data from the cached engine curves
+    python data_synthetic/make_hidden.py --engine   # (re)run the engine first (minutes)
+
+How the data are made (docs/physics.md, "Effects the base model leaves out"):
+
+* ENGINE master curve of the DATA: engine runs (``jaxsinter.simulate``) of two packings of a
+  narrow Cu powder (lognormal by number in diameter, median 35 um, sigma 0.12, truncated to
+  25-50 um; green density 0.64) with the data's own packing seeds 5001 and 5002, N = 120
+  particles each, isothermal at 1323 K to relative density 0.94, neck bending on, step control
+  ``max_delta_fraction = 0.03`` (finer than the fitter's default 0.05); the data follow the mean
+  of the two (a 240-particle sample: the packing generator of this revision fails above ~120
+  particles of this powder). Cached in ``hidden_engine_master.json`` so that tests never rerun
+  the engine. The fitter never sees these seeds, N or step: its master curves come from its own
+  seeds (11, 12, 13, N = 100, step 0.05; cached separately in ``hidden_fitter_masters.json``,
+  what ``fitting calibrate`` simulates for those settings).
+* Base physics: Cu, Delta_ref = 3.0e-27 m^6/J/s at T_ref = 1323 K (half the value of
+  make_data.py: this narrower powder sinters faster), Q_b = 105 kJ/mol. Schedules (kelvin, from 773 K): 5 K/min to 1323 K + 1 h hold; 20 K/min to
+  1323 K + 1 h hold; 10 K/min to 1273 K + 2 h hold. 80 samples per run, Gaussian noise
+  sigma = 0.002 in density (0.0007 in strain where strain columns are written).
+* Hidden effects. Every library effect used here is exact in Theta (its time map does not
+  change the configuration path of one Arrhenius mechanism), so mapping the engine master curve
+  through the effect's exact time map is the engine's answer, not an approximation:
+    - temperature_lag: Theta = int Delta_b(T - tau dT/dt) dt on the analytic schedule;
+    - thermal_expansion: the dilatometer reads rho / (1 + alpha (T - T0))^3;
+    - second_mechanism: Theta = int (Delta_b + Delta_2) dt;
+    - grain_growth: self-similar coarsening G^3 - G0^3 = k_g(T) t scales every contact time by
+      (G/G0)^4 (time to a neck ~ R^4), so Theta = int Delta_b (G0/G)^4 dt;
+    - trapped_gas: NOT carried by the engine (the engine has no closed-pore gas pressure yet).
+      The curve is the engine master curve followed with dTheta/dt = Delta_b f(rho), f = 1 below
+      the closure density and falling linearly to 0 at rho_inf. Stated plainly: this is the
+      closure law applied to the engine curve, not a DEM run with gas;
+    - anisotropy: axial and radial strains of the engine run redistributed at constant volume,
+      eps_ax + 2 beta eps_v / 3, eps_rad - beta eps_v / 3 (strain columns written);
+    - step (outside the library): an extra shrinkage of 0.012 in density switched on smoothly
+      (width 8 K) at 1150 K, as a reaction or a phase change would.
+  Every integral here is a fine trapezoid (20 000 points per run) on the analytic schedule,
+  independent of the fitter's quadrature on the 80 measured temperatures.
+* Ground truth of each data set: ``hidden_<case>/truth.json`` (the fitter never reads it).
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import pathlib
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+HERE = pathlib.Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parent))
+
+R_GAS = 8.314462618
+T_REF_K = 1323.0
+LOG_DELTA_REF = float(np.log(3.0e-27))
+Q_B = 105e3
+NOISE_DENSITY = 0.002
+NOISE_STRAIN = 0.0007
+N_TIMES = 80
+N_FINE = 20000
+DATA_SEEDS, DATA_N, DATA_STEP = (5001, 5002), 120, 0.03
+FITTER_SEEDS, FITTER_N, FITTER_STEP = (11, 12, 13), 100, 0.05
+STOP_DENSITY = 0.94
+ENGINE_FILE = HERE / "hidden_engine_master.json"
+FITTER_FILE = HERE / "hidden_fitter_masters.json"
+
+SCHEDULES = {
+    "ramp5": dict(T_start_K=773.0, segments=[{"ramp_K_per_min": 5.0, "to_K": 1323.0}, {"hold_s": 3600.0}]),
+    "ramp20": dict(T_start_K=773.0, segments=[{"ramp_K_per_min": 20.0, "to_K": 1323.0}, {"hold_s": 3600.0}]),
+    "ramp10_hold1273": dict(T_start_K=773.0, segments=[{"ramp_K_per_min": 10.0, "to_K": 1273.0}, {"hold_s": 7200.0}]),
+}
+
+# hidden effects: name -> (library parameters, noise seed)
+CASES = {
+    "null": dict(effects={}, seeds=(101, 102, 103, 104, 105)),
+    "temperature_lag": dict(effects={"temperature_lag": {"tau": 240.0}}, seeds=(111,)),
+    "thermal_expansion": dict(effects={"thermal_expansion": {"alpha": 1.7e-5}}, seeds=(121,)),
+    "second_mechanism": dict(effects={"second_mechanism": {"delta2_ratio": 0.5, "Q_2": 200e3}}, seeds=(131,)),
+    "grain_growth": dict(effects={"grain_growth": {"k_g_ref": 4e-4, "Q_g": 200e3}}, seeds=(141,)),
+    "trapped_gas": dict(effects={"trapped_gas": {"rho_closure": 0.76, "rho_inf_gap": 0.05}}, seeds=(151,)),
+    "anisotropy": dict(effects={"anisotropy": {"beta": 0.12}}, seeds=(161,), strains=True),
+    "lag_and_grain_growth": dict(effects={"temperature_lag": {"tau": 240.0},
+                                          "grain_growth": {"k_g_ref": 4e-4, "Q_g": 200e3}}, seeds=(171,)),
+    "step": dict(effects={}, step=dict(T_K=1150.0, width_K=8.0, height=0.012), seeds=(181,)),
+}
+GRAIN_GROWTH_EXPONENT = 3.0  # m of G^m - G0^m = k_g t
+
+
+POWDER = dict(kind="lognormal", quantity="diameter", median_um=35.0, sigma=0.12, truncate_um=[25.0, 50.0])
+
+
+def sample_meta() -> dict:
+    """The sample description the fitter reads (no seed, no N: those are the fitter's choice)."""
+    return dict(sample="hidden", material="Cu", size_distribution=POWDER, initial_relative_density=0.64,
+                formers=None, density_uncertainty=NOISE_DENSITY)
+
+
+def _run_engine(meta, seeds, n, step):
+    from jaxsinter.engine import StepOptions
+    from jaxsinter.params import make_params
+    from jaxsinter.schedule import isothermal
+    from jaxsinter.simulate import StopCondition, simulate_batch
+
+    from fitting.model import MasterCurve
+    from fitting.production import packing_for_sample
+
+    packs = [packing_for_sample(meta, s, n) for s in seeds]
+    params = make_params(gamma_s=1.72, log_delta_ref=np.log(1e-27), Q_b=1e5, psi_rad=np.deg2rad(146.0), eta=0.01,
+                         T_ref_K=T_REF_K)
+    t0 = time.time()
+    res = simulate_batch(packs, [params] * len(packs), [isothermal(T_REF_K, 1e12)] * len(packs),
+                         stop=StopCondition(density=STOP_DENSITY),
+                         options=StepOptions(neck_bending=True, max_delta_fraction=step))
+    wall = time.time() - t0
+    out = []
+    for s, pk, r in zip(seeds, packs, res):
+        info = dict(sample="hidden", seed=int(s), n_particles=int(pk.n), rho0=float(pk.relative_density),
+                    n_steps=int(r.n_steps), max_delta_fraction=step, neck_bending=True, wall_s_batch=wall)
+        out.append(MasterCurve.from_observables(r.observables, info, n_grid=600).to_json())
+        print(f"engine seed {s} N={pk.n}: {r.n_steps} steps, rho_end {float(r.observables['relative_density'][-1]):.4f}, "
+              f"{wall:.0f} s", flush=True)
+    return out
+
+
+def run_engine():
+    """Simulate and cache the data's engine curve and the fitter's own master curves."""
+    meta = sample_meta()
+    ENGINE_FILE.write_text(json.dumps(dict(masters=_run_engine(meta, list(DATA_SEEDS), DATA_N, DATA_STEP))))
+    FITTER_FILE.write_text(json.dumps(dict(
+        note="the fitter's own packing realisations (seeds 11-13, N = 80, max_delta_fraction 0.05, neck bending): "
+             "what `fitting calibrate` simulates for these settings; independent of the data's seed 5001, N = 120",
+        masters=_run_engine(meta, list(FITTER_SEEDS), FITTER_N, FITTER_STEP))))
+
+
+def load_masters(path):
+    from fitting.model import MasterCurve
+
+    return [MasterCurve.from_json(m) for m in json.loads(pathlib.Path(path).read_text())["masters"]]
+
+
+def _schedule(name):
+    from jaxsinter.schedule import from_segments
+
+    spec = SCHEDULES[name]
+    return from_segments(spec["T_start_K"], spec["segments"])
+
+
+def _arrh(Q, T):
+    return np.exp(-Q / R_GAS * (1.0 / T - 1.0 / T_REF_K))
+
+
+def true_curve(master, sched, effects: dict, step: dict | None = None, with_strains=False):
+    """Noise-free observation on a fine grid of the analytic schedule (Heun's method on
+    (Theta, s) with N_FINE points; numpy, independent of the fitter's quadrature)."""
+    t = np.linspace(0.0, sched.duration_s, N_FINE)
+    T = np.asarray(sched.temperature(t))
+    seg = np.searchsorted(sched.times_s, t, side="right") - 1  # exact piecewise-constant dT/dt
+    seg = np.clip(seg, 0, sched.times_s.size - 2)
+    slope = (np.diff(sched.temperatures_K) / np.diff(sched.times_s))[seg]
+    Ts = T - effects.get("temperature_lag", {}).get("tau", 0.0) * slope
+    rate = np.exp(LOG_DELTA_REF) * (T_REF_K / Ts) * _arrh(Q_B, Ts)
+    if "second_mechanism" in effects:
+        e = effects["second_mechanism"]
+        rate = rate * (1.0 + e["delta2_ratio"] * _arrh(e["Q_2"] - Q_B, Ts))
+    if "grain_growth" in effects:  # s = (G/G0)^3 - 1 = int k_g dt (trapezoid); rates x (G0/G)^4
+        e = effects["grain_growth"]
+        kg = e["k_g_ref"] * _arrh(e["Q_g"], Ts)
+        s = np.concatenate([[0.0], np.cumsum(0.5 * (kg[1:] + kg[:-1]) * np.diff(t))])
+        rate = rate * (1.0 + s) ** (-4.0 / GRAIN_GROWTH_EXPONENT)
+    lt, rho_m = master.log_theta, master.relative_density
+
+    def rho_of(th):
+        return np.interp(np.log(np.maximum(th, 1e-300)), lt, rho_m, left=master.rho0)
+
+    def gas(th):
+        if "trapped_gas" not in effects:
+            return 1.0
+        e = effects["trapped_gas"]
+        return np.clip((e["rho_closure"] + e["rho_inf_gap"] - rho_of(th)) / e["rho_inf_gap"], 0.0, 1.0)
+
+    th = np.zeros_like(t)
+    for i in range(t.size - 1):  # Heun on dTheta/dt = rate(t) f(rho(Theta))
+        h = t[i + 1] - t[i]
+        k1 = rate[i] * gas(th[i])
+        k2 = rate[i + 1] * gas(th[i] + h * k1)
+        th[i + 1] = th[i] + 0.5 * h * (k1 + k2)
+    if th.max() > np.exp(lt[-1]):
+        raise RuntimeError(f"Theta {th.max():.3g} beyond the engine curve ({np.exp(lt[-1]):.3g}); extend STOP_DENSITY")
+    rho = rho_of(th)
+    out = dict(time_s=t, temperature_K=T, relative_density=rho)
+    if with_strains:
+        ax = np.interp(np.log(np.maximum(th, 1e-300)), lt, master.strain_axial, left=0.0)
+        rad = np.interp(np.log(np.maximum(th, 1e-300)), lt, master.strain_radial, left=0.0)
+        if "anisotropy" in effects:
+            b, ev = effects["anisotropy"]["beta"], ax + 2 * rad
+            ax, rad = ax + 2 * b * ev / 3, rad - b * ev / 3
+        out.update(strain_axial=ax, strain_radial=rad)
+    if "thermal_expansion" in effects:
+        a = effects["thermal_expansion"]["alpha"] * (T - T[0])
+        out["relative_density"] = out["relative_density"] / (1 + a) ** 3
+        if with_strains:
+            out["strain_axial"], out["strain_radial"] = out["strain_axial"] + a, out["strain_radial"] + a
+    if step:
+        Tmax = np.maximum.accumulate(T)
+        out["relative_density"] = out["relative_density"] + step["height"] * 0.5 * (
+            1 + np.tanh((Tmax - step["T_K"]) / step["width_K"]))
+    return out
+
+
+def write_case(case: str, seed: int, master, out_dir: pathlib.Path):
+    spec = CASES[case]
+    strains = bool(spec.get("strains"))
+    rng = np.random.default_rng(seed)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta = sample_meta()
+    meta.update(sample=out_dir.name, description=f"hidden-effect data ({case}); generated by make_hidden.py",
+                runs=[])
+    if strains:
+        meta["strain_uncertainty"] = NOISE_STRAIN
+    for name in SCHEDULES:
+        fine = true_curve(master, _schedule(name), spec["effects"], spec.get("step"), strains)
+        t = np.linspace(0.0, fine["time_s"][-1], N_TIMES)
+        cols = {k: np.interp(t, fine["time_s"], v) for k, v in fine.items()}
+        cols["relative_density"] = cols["relative_density"] + rng.normal(0, NOISE_DENSITY, t.size)
+        keys = ["time_s", "temperature_K", "relative_density"]
+        if strains:
+            for k in ("strain_axial", "strain_radial"):
+                cols[k] = cols[k] + rng.normal(0, NOISE_STRAIN, t.size)
+            keys += ["strain_axial", "strain_radial"]
+        fname = f"{name}.csv"
+        with open(out_dir / fname, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(keys)
+            for i in range(t.size):
+                w.writerow([f"{cols['time_s'][i]:.2f}", f"{cols['temperature_K'][i]:.3f}"]
+                           + [f"{cols[k][i]:.6f}" for k in keys[2:]])
+        meta["runs"].append(dict(name=name, csv=fname, schedule=SCHEDULES[name]))
+    (out_dir / "sample.json").write_text(json.dumps(meta, indent=1))
+    (out_dir / "truth.json").write_text(json.dumps(dict(
+        case=case, effects=spec["effects"], step=spec.get("step"), log_delta_ref=LOG_DELTA_REF, Q_b_J_per_mol=Q_B,
+        T_ref_K=T_REF_K, noise_seed=seed, noise_sigma_density=NOISE_DENSITY, packing_seeds=list(DATA_SEEDS),
+        n_particles=DATA_N, max_delta_fraction=DATA_STEP, grain_growth_exponent=GRAIN_GROWTH_EXPONENT), indent=1))
+    (out_dir / "discover.toml").write_text(DISCOVER_TOML)
+
+
+DISCOVER_TOML = """# `fitting discover` on this hidden-effect data set (a `fitting calibrate` configuration).
+[data]
+sample = "sample.json"
+
+[model]
+T_ref_K = 1323.0
+fit = ["log_delta_ref", "Q_b"]
+
+[initial]
+delta_ref_m6_per_J_s = 2.37e-28
+Q_b_kJ_per_mol = 85.0
+
+[simulation]
+seeds = [11, 12, 13]        # the fitter's own packing realisations (not the data's)
+n_particles = 100
+stop_density = 0.94
+
+[discover]
+masters_file = "../hidden_fitter_masters.json"   # the fitter's cached master curves for these settings
+"""
+
+
+def data_master():
+    """The data's engine curve: the mean of its two N = 120 realisations (a 240-particle sample)."""
+    from fitting.model import MasterCurve
+
+    return MasterCurve.mean(load_masters(ENGINE_FILE))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--engine", action="store_true", help="rerun the engine (minutes) before writing the data")
+    a = ap.parse_args(argv)
+    if a.engine or not ENGINE_FILE.is_file():
+        run_engine()
+    master = data_master()
+    for case, spec in CASES.items():
+        for seed in spec["seeds"]:
+            d = HERE / (f"hidden_{case}" if len(spec["seeds"]) == 1 else f"hidden_{case}_s{seed}")
+            write_case(case, seed, master, d)
+            print(f"wrote {d.name}/", flush=True)
+
+
+if __name__ == "__main__":
+    if "--engine-only" in sys.argv:
+        run_engine()
+    else:
+        main()

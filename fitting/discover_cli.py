@@ -1,0 +1,85 @@
+"""``fitting discover CONFIG.toml --out REPORT.json [--plot REPORT.png]``.
+
+CONFIG.toml is a ``fitting calibrate`` configuration (same schema) with an optional
+``[discover]`` table: ``candidates`` (effect names, default all of :data:`fitting.effects.EFFECTS`),
+``margin_bic``, ``margin_held_out``, ``max_autocorr_z`` (see :class:`fitting.discover.Margins`) and
+``masters_file`` (the fitter's master curves already simulated for exactly these
+``[simulation]`` seeds and particle count, JSON ``{"masters": [...]}``; checked against the
+config, never served for other settings). The stated noise is the sample's
+``density_uncertainty`` (and ``strain_uncertainty`` for the strain columns).
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+
+from jaxsinter.errors import InputError
+
+from . import calibrate as cal
+from . import model as mdl
+from .discover import Margins, discover
+
+
+def _masters_from_file(path, seeds, n):
+    d = json.loads(pathlib.Path(path).read_text())
+    masters = [mdl.MasterCurve.from_json(m) for m in d["masters"]]
+    got = [(int(m.info.get("seed", -1)), int(m.info.get("n_particles", -1))) for m in masters]
+    want = [(int(s), int(n)) for s in seeds]
+    if got != want:
+        raise InputError("[discover].masters_file", str(path),
+                         f"holds master curves for (seed, N) {got}, the config asks for {want}")
+    return masters
+
+
+def run_discover(cfg, log=print):
+    """Read the config and data, get the fitter's master curves, run the workflow.
+
+    Returns (report, runs, masters)."""
+    from .measured import read_sample
+
+    if not isinstance(cfg, dict):
+        cfg = cal.load_config(cfg)
+    sample = read_sample(cfg["data"]["sample"], cfg["data"].get("runs"))
+    sigma = sample.meta.get("density_uncertainty")
+    if not isinstance(sigma, (int, float)) or not sigma > 0:
+        raise InputError(f"{pathlib.Path(sample.path).name}: density_uncertainty", sigma,
+                         "discover compares residuals with the stated noise: give density_uncertainty > 0")
+    st = cal.engine_settings(cfg)
+    seeds = [int(s) for s in cfg.get("simulation", {}).get("seeds", [11, 12, 13])]
+    d = dict(cfg.get("discover", {}))
+    if "masters_file" in d:
+        path = pathlib.Path(cfg["_path"]).parent / d.pop("masters_file")
+        masters = _masters_from_file(path, seeds, cfg.get("simulation", {}).get("n_particles", -1))
+    else:
+        masters = mdl.simulate_master_curves(sample.meta, seeds, st, log=log)
+    cands = d.pop("candidates", None)
+    try:
+        margins = Margins(**d)
+    except TypeError as e:
+        raise InputError("[discover]", sorted(d), str(e)) from None
+    report = discover(sample.runs, masters, st.T_ref_K, float(sigma), cal.initial_values(cfg),
+                      sigma_strain=sample.meta.get("strain_uncertainty"), candidates=cands, margins=margins, log=log)
+    report["sample"] = sample.path
+    return report, list(sample.runs), masters
+
+
+def cmd_discover(config, out, plot=None):
+    report, runs, masters = run_discover(config)
+    out = pathlib.Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=2, default=float))
+    if plot:
+        from .discover_plots import plot_discovery
+
+        plot_discovery(report, runs, masters).savefig(plot, dpi=110)
+    print(f"verdict: {report['verdict']}" + (f" ({', '.join(report['named'])})" if report["named"] else ""))
+    print(f"wrote {out}" + (f" and {plot}" if plot else ""))
+    return report
+
+
+def add_parser(sub):
+    p = sub.add_parser("discover", help="find the effect the base model misses (verdict, named effect, gap)")
+    p.add_argument("config", help="a `fitting calibrate` CONFIG.toml (optional [discover] table)")
+    p.add_argument("--out", required=True, help="REPORT.json")
+    p.add_argument("--plot", default=None, help="REPORT.png")
+    return p

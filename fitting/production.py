@@ -1,0 +1,256 @@
+"""Master-curve production: packings of a sample description, engine runs, and the disk cache.
+
+One engine run per packing realisation (isothermal at T_ref, to a stop density) gives the master
+curve rho(Theta) that the Theta-surrogate of :mod:`fitting.model` maps onto any schedule
+(docs/physics.md, master sintering curve). The cache never serves a curve made with other
+settings: its key holds every input that changes a master curve (contact parameters, the full
+:class:`jaxsinter.engine.StepOptions`, stop density, particle count, packing description, seed)
+and a hash of every installed source file of ``jaxsinter`` and ``fitting`` (found through the
+imported modules' ``__file__``, never through the working directory) plus the jax and jax-md
+versions. A cache file also stores its key material and is ignored when that differs.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import importlib.metadata
+import json
+import os
+import pathlib
+import time
+import warnings
+
+import numpy as np
+
+from jaxsinter.engine import StepOptions
+from jaxsinter.errors import InputError
+
+DEFAULT_N_PARTICLES = 120  # fitter N when neither the config nor an old sample file gives one
+
+
+def dist_from_dict(d: dict):
+    """SizeDistribution from a JSON description (kinds: lognormal, uniform, histogram, tabulated_cdf)."""
+    from jaxsinter.size_distribution import SizeDistribution
+
+    d = dict(d)
+    kind = d.pop("kind", None)
+    q = d.get("quantity", "diameter")
+    try:
+        if kind == "lognormal":
+            return SizeDistribution.lognormal(d["median_um"], d["sigma"], quantity=q, truncate_um=d.get("truncate_um"))
+        if kind == "uniform":
+            return SizeDistribution.uniform(d["low_um"], d["high_um"], quantity=q)
+        if kind == "histogram":
+            return SizeDistribution.histogram(d["edges_um"], d["weights"], basis=d.get("basis", "number"),
+                                              quantity=q, truncate_um=d.get("truncate_um"))
+        if kind == "tabulated_cdf":
+            return SizeDistribution.tabulated_cdf(d["sizes_um"], d["cdf"], basis=d.get("basis", "volume"),
+                                                  quantity=q, truncate_um=d.get("truncate_um"))
+    except KeyError as e:
+        raise InputError(f"size_distribution.{e.args[0]}", None, f"missing key for kind {kind!r}") from None
+    raise InputError("size_distribution.kind", kind, "use lognormal, uniform, histogram or tabulated_cdf")
+
+
+def resolve_n_particles(n, meta: dict) -> int:
+    """The fitter's particle count: the configured one, else (deprecated) the sample file's.
+
+    ``n_particles`` is a simulation setting, not a property of a measured sample; sample files
+    that still carry it are read with a DeprecationWarning.
+    """
+    if n:
+        return int(n)
+    if meta.get("n_particles"):
+        warnings.warn("n_particles in the sample description is deprecated (a simulation setting, not a property "
+                      "of the measured sample): set [simulation].n_particles in the fitter's configuration",
+                      DeprecationWarning, stacklevel=3)
+        return int(meta["n_particles"])
+    return DEFAULT_N_PARTICLES
+
+
+def packing_for_sample(meta: dict, seed: int, n: int | None = None):
+    """A packing realisation of a sample description (JSON sidecar) with the fitter's own seed
+    and particle count ``n`` (see :func:`resolve_n_particles`)."""
+    from jaxsinter.packing import generate_packing, generate_porous_packing
+
+    n = resolve_n_particles(n, meta)
+    dist = dist_from_dict(meta["size_distribution"])
+    f = meta.get("formers")
+    if not f:
+        return generate_packing(dist, n=n, relative_density=float(meta["initial_relative_density"]), seed=int(seed))
+    pk, _ = generate_porous_packing(dist, dist_from_dict(f["size_distribution"]), float(f["volume_fraction"]),
+                                    n_powder=n, relative_density=float(f["green_density_with_formers"]),
+                                    seed=int(seed))
+    return pk
+
+
+@dataclasses.dataclass(frozen=True)
+class EngineSettings:
+    """How the fitter simulates its master curves.
+
+    Attributes:
+      gamma_s, psi_deg, eta: fixed contact parameters (J/m^2, deg, 1).
+      T_ref_K: reference temperature (K) of the runs and of the centred Arrhenius law.
+      n_particles: particles per realisation (None: the deprecated sample-file value, else
+        ``DEFAULT_N_PARTICLES``).
+      options: the engine's full step options (every field is part of the cache key).
+      stop_density: run each realisation (isothermal at T_ref) to this relative density.
+      cache_dir: on-disk cache of master curves ('' = no cache).
+    """
+
+    gamma_s: float = 1.72
+    psi_deg: float = 146.0
+    eta: float = 0.01
+    T_ref_K: float = 1323.0
+    n_particles: int | None = None
+    options: StepOptions = StepOptions()
+    stop_density: float = 0.92
+    cache_dir: str = ""
+
+    @property
+    def max_delta_fraction(self) -> float:
+        return self.options.max_delta_fraction
+
+    def to_json(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["options"] = self.options._asdict()
+        return d
+
+    def key_material(self, meta: dict, seed: int) -> dict:
+        """Everything a master curve depends on (JSON-serialisable)."""
+        d = self.to_json()
+        d.pop("cache_dir")
+        d["n_particles"] = resolve_n_particles(self.n_particles, meta)
+        f = meta.get("formers") or None
+        d["meta"] = dict(size_distribution=meta.get("size_distribution"),
+                         rho0=None if f else round(float(meta["initial_relative_density"]), 6),
+                         formers=None if not f else dict(size_distribution=f["size_distribution"],
+                                                         volume_fraction=round(float(f["volume_fraction"]), 6),
+                                                         green=round(float(f["green_density_with_formers"]), 6)))
+        d["seed"] = int(seed)
+        d["sources"] = source_hash()
+        return json.loads(json.dumps(d, sort_keys=True))  # canonical (inf -> Infinity round-trips)
+
+    def key(self, meta: dict, seed: int) -> str:
+        return hashlib.sha256(json.dumps(self.key_material(meta, seed), sort_keys=True).encode()).hexdigest()[:24]
+
+
+def source_files() -> list[tuple[str, pathlib.Path]]:
+    """(name, path) of every .py file of the imported ``jaxsinter`` and ``fitting`` packages,
+    located through ``__file__`` of modules the fitter imports (never the working directory)."""
+    import jaxsinter.engine
+
+    out = []
+    for root in (pathlib.Path(jaxsinter.engine.__file__).resolve().parent, pathlib.Path(__file__).resolve().parent):
+        out += [(f"{root.name}/{f.relative_to(root).as_posix()}", f) for f in sorted(root.rglob("*.py"))]
+    return out
+
+
+@functools.lru_cache(maxsize=1)
+def source_hash() -> str:
+    """sha256 over every file of :func:`source_files` and the jax / jax-md versions, so that a
+    folder named ``jaxsinter`` in the working directory changes nothing and any change of the
+    code does."""
+    h = hashlib.sha256()
+    for name, f in source_files():
+        h.update(name.encode() + b"\0" + f.read_bytes() + b"\0")
+    for dist in ("jax", "jax-md"):
+        try:
+            v = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            v = "<not installed>"
+        h.update(f"{dist}=={v}\0".encode())
+    return h.hexdigest()[:16]
+
+
+engine_source_hash = source_hash  # the name used before every source file was hashed
+
+
+def default_cache_dir() -> str:
+    return os.environ.get("JAXSINTER_FITTING_CACHE", str(pathlib.Path.home() / ".cache" / "jaxsinter" / "fitting"))
+
+
+def _cached(path: pathlib.Path, material: dict):
+    """The cached master curve at ``path`` if it was made from exactly ``material``, else None."""
+    from .model import MasterCurve
+
+    if not path.is_file():
+        return None
+    try:
+        d = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return None
+    if d.get("key_material") != material:
+        return None
+    return MasterCurve.from_json(d)
+
+
+def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=print) -> list:
+    """One engine run per seed (batched), isothermal at T_ref up to ``settings.stop_density``.
+
+    The parameters used for the run only rescale Theta -> t; the recorded ``theta`` is exact.
+    Results are cached on disk under ``settings.cache_dir`` (see the module docstring). With a
+    ``log`` the engine shows its progress bar.
+    """
+    from jaxsinter.params import make_params
+    from jaxsinter.schedule import isothermal
+    from jaxsinter.simulate import StopCondition, simulate_batch
+
+    from .model import MasterCurve
+
+    seeds = [int(s) for s in seeds]
+    out = {}
+    cache = pathlib.Path(settings.cache_dir) if settings.cache_dir else None
+    todo = []
+    for s in seeds:
+        mc = _cached(cache / f"master_{settings.key(meta, s)}.json", settings.key_material(meta, s)) if cache else None
+        if mc is not None:
+            out[s] = mc
+        else:
+            todo.append(s)
+    if todo:
+        t0 = time.time()
+        n = resolve_n_particles(settings.n_particles, meta)
+        if log:
+            log(f"simulating {len(todo)} realisation(s) of {meta.get('sample')!r} (N={n}, seeds {todo}) "
+                f"to density {settings.stop_density:g} at {settings.T_ref_K:g} K")
+        packs = [packing_for_sample(meta, s, n) for s in todo]
+        t1 = time.time()
+        T = settings.T_ref_K
+        params = make_params(gamma_s=settings.gamma_s, log_delta_ref=np.log(1e-27), Q_b=1e5,
+                             psi_rad=np.deg2rad(settings.psi_deg), eta=settings.eta, T_ref_K=T)
+        res = simulate_batch(packs, [params] * len(packs), [isothermal(T, 1e12)] * len(packs),
+                             stop=StopCondition(density=settings.stop_density), options=settings.options,
+                             progress=bool(log))
+        wall = time.time() - t0
+        for s, pk, r in zip(todo, packs, res):
+            mc = MasterCurve.from_observables(r.observables, dict(
+                sample=meta.get("sample"), seed=s, n_particles=pk.n, rho0=pk.relative_density, n_steps=r.n_steps,
+                wall_s_batch=wall, packing_s=t1 - t0, stop_density=settings.stop_density))
+            out[s] = mc
+            if cache is not None:
+                cache.mkdir(parents=True, exist_ok=True)
+                # write then rename: parallel processes (pytest -n) may compute the same entry
+                dest = cache / f"master_{settings.key(meta, s)}.json"
+                tmp = dest.with_suffix(f".{os.getpid()}.tmp")
+                tmp.write_text(json.dumps(dict(mc.to_json(), key_material=settings.key_material(meta, s))))
+                os.replace(tmp, dest)
+        if log:
+            log(f"simulated {len(todo)} realisation(s) of {meta.get('sample')!r} (N={packs[0].n}): "
+                f"steps {[r.n_steps for r in res]}, final density "
+                f"{[round(float(r.observables['relative_density'][-1]), 4) for r in res]}, {wall:.0f} s")
+    return [out[s] for s in seeds]
+
+
+STEP_OPTION_KEYS = tuple(StepOptions._fields)
+
+
+def step_options_from_config(table: dict, field: str = "[simulation].step_options") -> StepOptions:
+    """StepOptions from a TOML table; unknown keys raise InputError naming them."""
+    table = dict(table or {})
+    for k in table:
+        if k not in STEP_OPTION_KEYS:
+            raise InputError(f"{field}.{k}", table[k], f"unknown step option; use {list(STEP_OPTION_KEYS)}")
+    base = StepOptions()
+    typed = {k: type(getattr(base, k))(v) for k, v in table.items()}
+    return base._replace(**typed)
