@@ -1,8 +1,8 @@
 """Regenerate the synthetic "measured" dilatometry data of data_synthetic/ (seeded, rerunnable).
 
-    python data_synthetic/make_data.py [--n 300] [--quick]
+    python data_synthetic/make_data.py [--n 300] [--out FOLDER]
 
-What it does (PHYSICS.md sections 1, 2 and 6):
+What it does (docs/physics.md sections 1, 2 and 6):
 
 * regular Cu sample: a 0-63 µm-like powder (lognormal by number in diameter, median 35 µm,
   sigma 0.35, truncated to 15-63 µm; the fines below 15 µm are left out so that N ~ 300
@@ -12,7 +12,11 @@ What it does (PHYSICS.md sections 1, 2 and 6):
   formers then removed (metal density ~0.58);
 * each sample is sintered with the engine (one ``simulate_batch`` per sample) under its
   schedules, and the relative density (plus axial/radial log strains) is sampled at
-  80 equally spaced times with Gaussian noise (sigma 0.002 in density, 0.0007 in strain).
+  80 equally spaced times with Gaussian noise (sigma 0.002 in density, 0.0007 in strain);
+* step settings: ``GENERATION_OPTIONS`` below, the engine defaults of the commit that made the
+  committed files (7ee2fbf: max_delta_fraction 0.05, cg_tol 1e-6, rotations on, no neck moments).
+  The fitter's default step (data_synthetic/calibrate.toml) is the same 0.05; what keeps the fit
+  from reproducing the data's discretisation is its own N and packing seeds, not the step.
 
 Ground truth: Cu handbook values (gamma_s 1.72 J/m^2, psi 146 deg, Q_b 105 kJ/mol, eta 0.01)
 except Delta_ref: with grain-boundary diffusion alone the handbook Delta_b(1323 K) = 2.37e-28
@@ -39,6 +43,7 @@ import numpy as np  # noqa: E402
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
+from jaxsinter.engine import StepOptions  # noqa: E402
 from jaxsinter.packing import generate_packing, generate_porous_packing  # noqa: E402
 from jaxsinter.params import COPPER, delta_b, make_params  # noqa: E402
 from jaxsinter.schedule import from_segments, isothermal  # noqa: E402
@@ -52,6 +57,7 @@ NOISE_STRAIN = 0.0007
 N_TIMES = 80
 NOISE_SEED = 7
 SEEDS = {"regular": 1001, "porous": 2001}
+GENERATION_OPTIONS = StepOptions(max_delta_fraction=0.05, cg_tol=1e-6, rotations=True, neck_bending=False)
 
 POWDER = dict(kind="lognormal", quantity="diameter", median_um=35.0, sigma=0.35, truncate_um=[15.0, 63.0])
 FORMER = dict(kind="uniform", quantity="diameter", low_um=40.0, high_um=63.0)
@@ -116,7 +122,8 @@ def main(argv=None):
                            achieved_volume_fraction=rep.former_volume_fraction, n_formers=int(rep.former_radii_m.size))
         names = RUNS[sample]
         scheds = [schedule_of(SCHEDULES[n]) for n in names]
-        res = simulate_batch([pk] * len(names), [params] * len(names), scheds, stop=StopCondition())
+        res = simulate_batch([pk] * len(names), [params] * len(names), scheds, stop=StopCondition(),
+                             options=GENERATION_OPTIONS)
         print(f"{sample}: N={pk.n} rho0={pk.relative_density:.4f} steps={[r.n_steps for r in res]} "
               f"{time.time() - t0:.0f} s", flush=True)
         runs = []

@@ -1,4 +1,5 @@
-"""Benchmarks: ``python -m jaxsinter.bench {engine,packing,sweep,calibration} [--json FILE]``.
+"""Benchmarks: ``python -m jaxsinter.bench {engine,packing,sweep,tomo} [--json FILE]``; the calibration
+benchmark is ``python -m fitting.bench [--json FILE]`` (jaxsinter never imports fitting).
 
 Speed and memory are measured here, never in timed tests. Each benchmark reports the machine it
 ran on; compare ratios measured in one run only (these machines are shared and noisy).
@@ -24,7 +25,7 @@ def main(argv=None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     ap = argparse.ArgumentParser(prog="python -m jaxsinter.bench")
-    ap.add_argument("which", choices=["engine", "packing", "sweep", "calibration"])
+    ap.add_argument("which", choices=["engine", "packing", "sweep", "tomo"])
     ap.add_argument("--json", help="write the results to this JSON file")
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
     ap.add_argument("--batch-sizes", default=None, help="sweep: comma-separated batch sizes (default 8,32)")
@@ -38,14 +39,14 @@ def main(argv=None) -> int:
     elif args.which == "packing":
         from .bench_packing import run
         out = run(sizes=(400, 1000) if args.quick else (4000, 32000))
-    elif args.which == "sweep":
+    elif args.which == "tomo":
+        from .bench_tomo import run
+        out = run(sizes=(128, 256) if args.quick else (256, 512))
+    else:
         from .bench_sweep import run
         sizes = tuple(int(x) for x in args.batch_sizes.split(",")) if args.batch_sizes else (
             (2, 4) if args.quick else (8, 32))
         out = run(batch_sizes=sizes, n_particles=230 if args.quick else 2000, packing_path=args.packing)
-    else:
-        from fitting.bench import run
-        out = run(quick=args.quick)
     out = {"benchmark": args.which, "machine": machine(), **out}
     text = json.dumps(out, indent=2, default=float)
     print(text)

@@ -25,7 +25,7 @@ from .schedule import isothermal
 from .simulate import CellControl, StopCondition, _DISPLACEMENT, _Neighbours, simulate
 
 T_1100C = 1373.15
-DP3D = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "dp3d_cu400" / "p400p6365R6p75"
+DP3D = Path(__file__).resolve().parents[1] / "data_reference" / "dp3d_cu400" / "p400p6365R6p75"  # in the checkout
 
 
 def peak_rss_mb() -> float:

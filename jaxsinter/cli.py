@@ -1,4 +1,4 @@
-"""Command line: ``jaxsinter simulate | plot | pack | sweep | sweep-plot``."""
+"""Command line: ``jaxsinter simulate | plot | pack | sweep | sweep-plot | tomo``."""
 from __future__ import annotations
 
 import argparse
@@ -38,8 +38,22 @@ def _plot(args) -> int:
 
 
 def main(argv=None) -> int:
+    """Run one command; bad input (any subcommand) ends with one line on stderr and exit status 2."""
+    from .errors import InputError
+
     argv = list(sys.argv[1:] if argv is None else argv)
     _enable_x64()
+    try:
+        return _dispatch(argv)
+    except (InputError, FileNotFoundError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+
+def _dispatch(argv) -> int:
+    if argv and argv[0] == "tomo":
+        from .tomo.cli import main as tomo_main
+        return tomo_main(argv[1:])
     if argv and argv[0] == "pack":
         from .pack_cli import main as pack_main
         return pack_main(argv[1:])
@@ -67,14 +81,9 @@ def main(argv=None) -> int:
     sub.add_parser("pack", help="generate a packing (jaxsinter pack CONFIG.toml --out PACK.h5)")
     sub.add_parser("sweep", help="batched MLCC sweep (jaxsinter sweep CONFIG.toml --vary ... --out SWEEP.h5)")
     sub.add_parser("sweep-plot", help="discontinuity figure of one or more sweep files (merged)")
+    sub.add_parser("tomo", help="tomography: jaxsinter tomo render|segment|track|analyse (see jaxsinter.tomo.cli)")
     args = ap.parse_args(argv)
-    from .errors import InputError
-
-    try:
-        return args.func(args)
-    except InputError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
+    return args.func(args)
 
 
 if __name__ == "__main__":

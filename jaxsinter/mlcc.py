@@ -1,6 +1,6 @@
 """The MLCC electrode model: a free-standing Ni film whose in-plane strain follows the BaTiO3 shrinkage.
 
-Design (PHYSICS.md sections 2, 3, 6; the issue allows "the in-plane cell strain follows a
+Design (docs/physics.md §2, §3, §6.2; the issue allows "the in-plane cell strain follows a
 prescribed BT shrinkage; the out-of-plane direction is stress-free"):
 
 Geometry (:func:`make_film`)
@@ -30,7 +30,7 @@ BaTiO3 shrinkage law (:class:`BTShrinkage`; no DEM value in the literature - a c
   (``CellControl.strain_rate_history_per_s``).
 
 Ni (material 0, pair 0-0 is the engine's reference mechanism)
-  gamma_s = 2.0 J/m^2, Omega = 1.09e-29 m^3, Q_b = 115 kJ/mol, psi = 146 deg (PHYSICS.md section 1,
+  gamma_s = 2.0 J/m^2, Omega = 1.09e-29 m^3, Q_b = 115 kJ/mol, psi = 146 deg (docs/physics.md §1.1,
   handbook values "unverified" there; psi equal to Cu's). delta_b D_0b: the handbook 3.5e-15
   m^3/s makes 0.28 µm particles finish sintering below 400 degC (R^4 scaling of the kinetics),
   far below the range where real sub-micron Ni pastes densify (~600-1100 degC; oxide skins,
@@ -69,7 +69,7 @@ BaTiO3 additive below the particle scale (``neck_additive_volume_fraction``; the
     shrinkage at 1150 degC is 1.6 % at 5 K/min in :class:`BTShrinkage`). The sintering force and
     the packing are unchanged (the nanoparticles sit in the pore space of the Ni packing).
 
-Consequence (PHYSICS.md section 2): with the BT kinematics as a function of time, the Ni film's
+Consequence (docs/physics.md §2.4): with the BT kinematics as a function of time, the Ni film's
 configuration depends on Theta_Ni and on the path eps_BT(Theta_Ni). On a ramp, a given Theta_Ni is
 reached at a higher temperature at a faster rate, where BT is relatively faster (higher Q), and
 Theta_Ni(T_end) ~ 1/(heating rate); both reduce the in-plane mismatch at fast heating.
@@ -97,7 +97,7 @@ from .params import NICKEL, R_GAS, Material, delta_b, params_from_materials
 from .schedule import Schedule, from_segments
 from .simulate import CellControl
 
-NI_DELTA_D0B_HANDBOOK = NICKEL.delta_D0b  # 3.5e-15 m^3/s (PHYSICS.md section 1)
+NI_DELTA_D0B_HANDBOOK = NICKEL.delta_D0b  # 3.5e-15 m^3/s (docs/physics.md §1.1)
 NI_DELTA_D0B_EFFECTIVE = 3.5e-19  # m^3/s, effective (module docstring)
 BT_Q_B = 400e3  # J/mol, BT shrinkage law
 BT_EPS_MAX = 0.15
@@ -112,7 +112,7 @@ MATERIAL_NAMES = ("Ni", "BaTiO3")
 
 
 def nickel(delta_D0b: float = NI_DELTA_D0B_EFFECTIVE) -> Material:
-    """Ni with the handbook values of PHYSICS.md section 1 and an (effective) prefactor."""
+    """Ni with the handbook values of docs/physics.md §1.1 and an (effective) prefactor."""
     return Material("Ni", NICKEL.gamma_s, float(delta_D0b), NICKEL.Q_b, NICKEL.psi_deg, NICKEL.omega,
                     NICKEL.density_kg_m3)
 

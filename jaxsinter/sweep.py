@@ -585,21 +585,44 @@ def plot_sweep(data, path, x="heating_rate", group=None):
     return path
 
 
+COMPARED_OBSERVABLES = ("time_s", "relative_density", "strain_xx", "strain_yy", "strain_zz", "n_contacts", "n_opened")
+
+
+def relative_difference(x, y) -> float:
+    """max |x - y| / max |x|: the difference on the quantity's own scale (0 when both are all zero,
+    inf when the shapes differ), so that a small quantity is not compared absolutely."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    if x.shape != y.shape:
+        return float("inf")
+    diff = float(np.abs(x - y).max(initial=0.0))
+    scale = float(np.abs(x).max(initial=0.0))
+    if scale == 0.0:
+        return 0.0 if diff == 0.0 else float("inf")
+    return diff / scale
+
+
 def max_difference(a: SweepResult, b: SweepResult) -> dict:
-    """Largest differences between two sweeps of the same variants (final positions, cells, observables)."""
-    dpos = dcell = dobs = 0.0
+    """Largest relative differences between two sweeps of the same variants.
+
+    ``positions``: fractional coordinates (already relative to the cell); ``positions_over_min_radius``:
+    the largest displacement between the two (m) over the smallest radius; ``cell``: cell matrix
+    over its largest diagonal entry; ``observables``: the largest :func:`relative_difference` of the
+    per-step ``COMPARED_OBSERVABLES``, each on its own scale (``observables_by_name`` lists them);
+    ``discontinuity`` and ``final_density``: per-variant results, relative.
+    """
+    dpos = dpos_r = dcell = 0.0
+    by_name = dict.fromkeys(COMPARED_OBSERVABLES, 0.0)
     for ra, rb in zip(a._results, b._results):
         pa, pb = ra.final_packing, rb.final_packing
         L = float(np.abs(np.diag(pa.cell_m)).max())
         ds = np.asarray(ra.final_state.s) - np.asarray(rb.final_state.s)
         ds -= np.round(ds)
         dpos = max(dpos, float(np.abs(ds).max()))
+        dpos_r = max(dpos_r, float(np.linalg.norm(ds @ pa.cell_m.T, axis=1).max() / pa.radii_m.min()))
         dcell = max(dcell, float(np.abs(pa.cell_m - pb.cell_m).max() / L))
-        for k in ("strain_xx", "time_s", "n_contacts"):
-            xa, xb = ra.observables[k], rb.observables[k]
-            if xa.shape != xb.shape:
-                return dict(positions=np.inf, cell=np.inf, observables=np.inf, discontinuity=np.inf)
-            scale = max(1.0, float(np.abs(xa).max()))
-            dobs = max(dobs, float(np.abs(xa - xb).max() / scale))
-    return dict(positions=dpos, cell=dcell, observables=dobs,
-                discontinuity=float(np.abs(a.discontinuity - b.discontinuity).max()))
+        for k in COMPARED_OBSERVABLES:
+            by_name[k] = max(by_name[k], relative_difference(ra.observables[k], rb.observables[k]))
+    return dict(positions=dpos, positions_over_min_radius=dpos_r, cell=dcell,
+                observables=max(by_name.values()), observables_by_name=by_name,
+                discontinuity=relative_difference(a.discontinuity, b.discontinuity),
+                final_density=relative_difference(a.final_density, b.final_density))

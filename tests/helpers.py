@@ -1,4 +1,4 @@
-"""Shared test fixtures: reference data paths and tiny packings (SI units)."""
+"""Shared test fixtures: the bundled dp3D reference data path and tiny packings (SI units)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -7,8 +7,8 @@ import numpy as np
 
 from jaxsinter.particles import Packing
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-DP3D_CU400 = SHARED / "reference" / "dp3d_cu400"
+# dp3D's 400-particle copper example, copied into the repository (data_reference/dp3d_cu400/README.md)
+DP3D_CU400 = Path(__file__).resolve().parents[1] / "data_reference" / "dp3d_cu400"
 
 
 def pair_packing(R1: float, R2: float, a0_over_Rmin: float, box_factor: float = 8.0) -> Packing:

@@ -1,4 +1,4 @@
-"""dp3D coordinate and input files, checked against the copper example of /work/shared/reference."""
+"""dp3D coordinate and input files, checked against the copper example in data_reference/dp3d_cu400."""
 import math
 from pathlib import Path
 
@@ -13,9 +13,9 @@ from jaxsinter.particles import Packing
 
 
 def reference_dir() -> Path:
-    """The dp3D copper example: ../shared/reference/dp3d_cu400 relative to the repository root."""
-    folder = Path(__file__).resolve().parents[1].parent / "shared" / "reference" / "dp3d_cu400"
-    assert folder.is_dir(), f"reference data not found at {folder} (CI lays ../shared beside the clone)"
+    """The dp3D copper example, bundled in the repository: data_reference/dp3d_cu400."""
+    folder = Path(__file__).resolve().parents[1] / "data_reference" / "dp3d_cu400"
+    assert folder.is_dir(), f"reference data not found at {folder} (part of the repository)"
     return folder
 
 

@@ -10,15 +10,17 @@ import pytest
 from jaxsinter import sweep
 from jaxsinter.errors import InputError
 
-# A short run (40 steps from 1000 degC) of the default film (neck moments on, the sweep default).
+# A short run (80 steps from 1000 degC) of the default film (neck moments on, the sweep default):
+# long enough for Ni contacts to open under the BT constraint and for the discontinuity to move
+# (the test checks both, so that the comparison covers what a sweep reports).
 # XLA does not evaluate a vmapped program bitwise like the unbatched one (the matvec differs in
 # the last bit), so the comparison needs solves converged far below 1e-10 (cg_tol 1e-12): an
 # unconverged CG (fixed iterations) amplifies those last-bit differences to 1e-8 in the spins of
 # loosely bonded particles after a single step (measured), which measures the solver, not the
 # batching. Without the neck moments (free rolling, resisted by the 1e-9 regularisation alone)
-# positions differed by 4.1e-9 even at cg_tol 1e-12; with them by 5.4e-13 (measured).
+# positions differed by 4.1e-9 even at cg_tol 1e-12; with them by 5.4e-13 (measured, 40 steps).
 EQ_CFG = {"schedule": {"T_start_C": 1000.0, "T_end_C": 1150.0},
-          "numerics": {"chunk_steps": 20, "cg_tol": 1e-12, "max_steps": 40}}
+          "numerics": {"chunk_steps": 20, "cg_tol": 1e-12, "max_steps": 80}}
 EQ_VARY = {"heating_rate": [20.0, 50.0]}
 
 
@@ -68,10 +70,23 @@ def test_default_config_file_loads():
 
 
 def _assert_equal_runs(d):
-    # sweep results and per-step observables (strain, time, contacts, density): relative 1e-10;
-    # particle positions (fractional, absolute): 1e-10
-    assert d["observables"] < 1e-10 and d["cell"] < 1e-10 and d["discontinuity"] < 1e-10, d
-    assert d["positions"] < 1e-10, d
+    # every quantity relative to its own scale (sweep.relative_difference): per-step observables
+    # (time, density, strains, contacts, opened contacts), discontinuity and film density: 1e-10;
+    # the cell: 1e-10. Particle positions: 1e-6 of the smallest radius, far below the R_min / 8
+    # pixel of the discontinuity. Once contacts have opened, a particle held by its last small
+    # neck amplifies the last-bit differences of the vmapped matvec: 5.4e-13 (fractional) after 40
+    # steps, 2.8e-9 (about 1e-14 m, 1e-7 R_min, in a 5 um cell) after 80 (measured).
+    assert d["observables"] < 1e-10, d
+    assert d["discontinuity"] < 1e-10 and d["final_density"] < 1e-10, d
+    assert d["cell"] < 1e-10 and d["positions_over_min_radius"] < 1e-6, d
+
+
+def test_relative_difference_is_on_each_quantity_own_scale():
+    small = np.array([1e-6, 2e-6])
+    assert sweep.relative_difference(small, small * (1 + 1e-3)) == pytest.approx(1e-3)
+    assert sweep.relative_difference(np.zeros(3), np.zeros(3)) == 0.0
+    assert sweep.relative_difference(np.zeros(3), np.full(3, 1e-30)) == np.inf
+    assert sweep.relative_difference(np.zeros(3), np.zeros(4)) == np.inf
 
 
 @pytest.mark.slow
@@ -83,11 +98,15 @@ def test_batched_sweep_equals_sequential(tmp_path):
     a = sweep.run_sweep(cfg, EQ_VARY, seeds=1, batch=True, shard=False)
     b = sweep.run_sweep(cfg, EQ_VARY, seeds=1, batch=False)
     assert a.n_batches == 1 and b.n_batches == 2
-    assert list(a.n_steps) == list(b.n_steps) == [40, 40]
+    assert list(a.n_steps) == list(b.n_steps) == [80, 80]
     _assert_equal_runs(sweep.max_difference(a, b))
-    # the two variants differ (different heating rates), so the comparison is not vacuous
+    # not vacuous: the two variants differ (different heating rates), contacts have opened and
+    # the discontinuity has moved from its green value in every variant
     sa = [r.observables["temperature_K"][-1] for r in a._results]
     assert abs(sa[0] - sa[1]) > 1e-3
+    for k, series in enumerate(b.series):
+        assert b.n_opened[k] >= 1, b.n_opened
+        assert b.discontinuity[k] != series["discontinuity"][0], (b.discontinuity, series["discontinuity"])
     path = tmp_path / "s.h5"
     sweep.write_sweep_h5(path, a)
     back = sweep.read_sweep_h5(path)

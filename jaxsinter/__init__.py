@@ -1,0 +1,67 @@
+"""jaxsinter: differentiable, inertia-free discrete-element simulation of powder sintering in JAX.
+
+The public API (SI units throughout; physics in docs/physics.md):
+
+  packings     Packing, SizeDistribution, generate_packing, generate_porous_packing,
+               generate_mlcc_layer, read_particle_csv, read_coordinates (dp3D), save_packing,
+               load_packing
+  parameters   make_params, params_from_materials, SinterParams, Material, COPPER, NICKEL, ALUMINA
+  schedules    Schedule, isothermal, from_segments
+  running      simulate, simulate_batch, CellControl, StopCondition, StepOptions, RunResult
+  run files    load_run_config, run_to_file, read_run
+  errors       InputError
+
+Example (README.md runs the same)::
+
+    import jaxsinter as js
+    powder = js.SizeDistribution.lognormal(35.0, 0.35, quantity="diameter", truncate_um=(15.0, 63.0))
+    packing = js.generate_packing(powder, n=60, relative_density=0.64, seed=0)
+    params = js.params_from_materials([js.COPPER], T_ref_K=1323.0)
+    schedule = js.from_segments(773.0, [{"ramp_K_per_min": 20.0, "to_K": 1323.0}, {"hold_s": 3600.0}])
+    result = js.simulate(packing, params, schedule, js.CellControl.free(), js.StopCondition(density=0.66))
+
+``jaxsinter.simulate`` is the function; its module's other names are imported with
+``from jaxsinter.simulate import ...``.
+"""
+# Double precision before any array exists, because the physics is wrong in float32:
+# Delta_b = Omega delta_b D_0b exp(-Q_b/R_g T) / (k_B T) passes through Omega delta_b D_0b = 6e-44
+# (Cu), below float32's smallest normal number 1.2e-38, and underflows to 0 (so the damping
+# pi a^4 / (8 Delta_b) becomes inf), where float64 gives 2.4e-28 m^6 J^-1 s^-1 at 1323 K; and the
+# damping coefficients of one packing span ~17 decades (docs/physics.md §2.5), beyond float32's
+# 7 digits in the CG solve. Every submodule is imported after this line.
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+# ``jaxsinter.simulate`` is both a submodule and the function users call: importing the function
+# here, before anything else can import the submodule, keeps the package attribute the function.
+from .simulate import CellControl, RunResult, StopCondition, simulate, simulate_batch  # noqa: E402
+
+# everything else is imported on first use, so that ``import jaxsinter.io_dp3d`` (or a command
+# line) does not load the I/O, packing and configuration layers it does not need
+_WHERE = {
+    "StepOptions": "engine", "InputError": "errors", "read_coordinates": "io_dp3d", "read_run": "io_hdf5",
+    "load_packing": "io_packing", "save_packing": "io_packing",
+    "generate_mlcc_layer": "packing", "generate_packing": "packing", "generate_porous_packing": "packing",
+    "read_particle_csv": "packing",
+    "ALUMINA": "params", "COPPER": "params", "NICKEL": "params", "Material": "params", "SinterParams": "params",
+    "make_params": "params", "params_from_materials": "params",
+    "Packing": "particles", "Schedule": "schedule", "from_segments": "schedule", "isothermal": "schedule",
+    "SizeDistribution": "size_distribution", "load_run_config": "config", "run_to_file": "run_file",
+}
+
+__all__ = sorted([*_WHERE, "CellControl", "RunResult", "StopCondition", "simulate", "simulate_batch"])
+
+
+def __getattr__(name):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'jaxsinter' has no attribute {name!r}")
+    import importlib
+
+    value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
+    globals()[name] = value  # resolve once
+    return value
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))
