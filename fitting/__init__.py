@@ -27,7 +27,7 @@ Names are resolved on first use, so ``import fitting`` stays cheap and the comma
 imports only what a command needs. Importing any module of ``fitting`` imports ``jaxsinter``,
 which switches JAX to float64 first.
 """
-import importlib
+from jaxsinter.lazy_exports import lazy_exports
 
 _WHERE = {
     "MeasuredRun": "measured", "MeasuredSample": "measured", "read_run_csv": "measured",
@@ -41,16 +41,4 @@ _WHERE = {
     "run_discover": "discover_cli", "EFFECTS": "effects",
 }
 
-__all__ = sorted(_WHERE)
-
-
-def __getattr__(name):
-    if name not in _WHERE:
-        raise AttributeError(f"module 'fitting' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
-    globals()[name] = value  # resolve once
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__all__, __getattr__, __dir__ = lazy_exports(__name__, _WHERE, globals())

@@ -36,6 +36,7 @@ jax.config.update("jax_enable_x64", True)
 # ``jaxsinter.simulate`` is both a submodule and the function users call: importing the function
 # here, before anything else can import the submodule, keeps the package attribute the function.
 from .simulate import CellControl, RunResult, StopCondition, simulate, simulate_batch  # noqa: E402
+from . import lazy_exports as _lazy  # noqa: E402
 
 # everything else is imported on first use, so that ``import jaxsinter.io_dp3d`` (or a command
 # line) does not load the I/O, packing and configuration layers it does not need
@@ -50,18 +51,5 @@ _WHERE = {
     "SizeDistribution": "size_distribution", "load_run_config": "config", "run_to_file": "run_file",
 }
 
-__all__ = sorted([*_WHERE, "CellControl", "RunResult", "StopCondition", "simulate", "simulate_batch"])
-
-
-def __getattr__(name):
-    if name not in _WHERE:
-        raise AttributeError(f"module 'jaxsinter' has no attribute {name!r}")
-    import importlib
-
-    value = getattr(importlib.import_module(f".{_WHERE[name]}", __name__), name)
-    globals()[name] = value  # resolve once
-    return value
-
-
-def __dir__():
-    return sorted(set(globals()) | set(__all__))
+__all__, __getattr__, __dir__ = _lazy.lazy_exports(
+    __name__, _WHERE, globals(), eager=("CellControl", "RunResult", "StopCondition", "simulate", "simulate_batch"))
