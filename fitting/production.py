@@ -16,6 +16,7 @@ import functools
 import hashlib
 import importlib.metadata
 import json
+import math
 import os
 import pathlib
 import time
@@ -113,7 +114,9 @@ class EngineSettings:
 
     def to_json(self) -> dict:
         d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        d["options"] = self.options._asdict()
+        # strict JSON: an unbounded option (dt_max_s = inf) is written as null, "no limit"
+        d["options"] = {k: None if isinstance(v, float) and not math.isfinite(v) else v
+                        for k, v in self.options._asdict().items()}
         return d
 
     def key_material(self, meta: dict, seed: int) -> dict:

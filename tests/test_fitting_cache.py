@@ -142,3 +142,14 @@ def test_a_cache_hit_across_step_options_is_impossible(tmp_path, monkeypatch):
     _write(with_moments, 1, _fake_curve("stale"), material=without.key_material(META, 1))
     with pytest.raises(Simulated):
         prod.simulate_master_curves(META, [1], with_moments, log=None)
+
+
+def test_engine_settings_are_strict_json():
+    # the report (RESULT.json) and the cache files must parse anywhere: no Infinity / NaN tokens
+    import json
+
+    from fitting.production import EngineSettings
+
+    d = EngineSettings().to_json()
+    assert d["options"]["dt_max_s"] is None  # the engine default is unbounded
+    json.dumps(d, allow_nan=False)
