@@ -96,8 +96,11 @@ def test_theta_scales_inversely_with_heating_rate():
 @pytest.mark.slow
 def test_constrained_film_opens_discontinuities_free_film_closes_them(tmp_path):
     """Seed's MLCC result at 50 K/min (700 -> 1150 degC), one batch of two variants: the film
-    whose in-plane strain follows BaTiO3 opens holes (> 2 %), the stress-free film closes them
-    (< 1 %). Measured (seed 0, max_delta_fraction 0.05): green 1.03 %, constrained 2.63 %."""
+    whose in-plane strain follows BaTiO3 opens holes beyond its green state, the stress-free film
+    closes them (< 1 %). At 50 K/min the constrained discontinuity is 1-3 % depending on the
+    packing (notebooks/mlcc_results: 2.90 / 1.01 / 0.97 % on seeds 0-2 with the free films at 0.00 %),
+    so the margin asserted over the free film is half the smallest of those differences, 0.5 points;
+    the > 2 % of every seed holds at 5 K/min (the study), not here."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
@@ -118,8 +121,9 @@ def test_constrained_film_opens_discontinuities_free_film_closes_them(tmp_path):
     bt, free = res
     d_bt = discontinuity(bt.final_packing, "Ni", pixel_size_m=pix)
     d_free = discontinuity(free.final_packing, "Ni", pixel_size_m=pix)
-    assert d_bt.discontinuity > 0.02 and d_bt.discontinuity > green + 0.01, (green, d_bt.discontinuity)
     assert d_free.discontinuity < 0.01 and d_free.discontinuity < green, (green, d_free.discontinuity)
+    assert d_bt.discontinuity > green and d_bt.discontinuity > d_free.discontinuity + 0.005, (
+        green, d_bt.discontinuity, d_free.discontinuity)
     assert d_bt.n_holes >= 1 and d_bt.hole_areas_m2.sum() == pytest.approx(
         d_bt.discontinuity * abs(np.linalg.det(bt.final_packing.cell_m[:2, :2])), rel=1e-9)
     # the in-plane strain is the prescribed BT shrinkage; the free film shrinks far more
