@@ -21,3 +21,20 @@ def pair_packing(R1: float, R2: float, a0_over_Rmin: float, box_factor: float = 
     d = R1 + R2 - delta0
     pos = np.array([c - [d * R2 / (R1 + R2), 0, 0], c + [d * R1 / (R1 + R2), 0, 0]])
     return Packing(pos, np.array([R1, R2]), np.eye(3) * L, np.zeros(2, int), ("Cu",))
+
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def execute_notebook(name: str, cwd: Path = ROOT) -> tuple[str, int]:
+    """Run notebooks/NAME with nbclient from ``cwd``; assert no cell raised. Returns the cells'
+    printed text and the number of PNG figures they showed."""
+    import nbclient
+    import nbformat
+
+    nb = nbformat.read(ROOT / "notebooks" / name, as_version=4)
+    nbclient.NotebookClient(nb, timeout=600, kernel_name="python3", resources={"metadata": {"path": str(cwd)}}).execute()
+    outputs = [o for c in nb.cells if c.cell_type == "code" for o in c.get("outputs", [])]
+    assert not [o for o in outputs if o.get("output_type") == "error"]
+    n_png = sum("image/png" in o.get("data", {}) for o in outputs)
+    return "".join(o.get("text", "") for o in outputs), n_png

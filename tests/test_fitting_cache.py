@@ -106,7 +106,7 @@ def _fake_curve(tag):
 
 
 class Simulated(Exception):
-    pass
+    """Raised by the stubbed engine: reaching it means the cache missed."""
 
 
 def _no_engine(monkeypatch):

@@ -173,7 +173,7 @@ SMALL_CFG = {"packing": {"lateral_size_um": 3.5}, "schedule": {"T_start_C": 1000
 
 
 class _Killed(Exception):
-    pass
+    """Stands for a process killed in the middle of a sweep."""
 
 
 @pytest.mark.parametrize("batch", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["sequential", "batched"])
