@@ -43,12 +43,12 @@ import numpy as np  # noqa: E402
 HERE = pathlib.Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from jaxsinter.engine import StepOptions  # noqa: E402
-from jaxsinter.packing import generate_packing, generate_porous_packing  # noqa: E402
-from jaxsinter.params import COPPER, delta_b, make_params  # noqa: E402
-from jaxsinter.schedule import from_segments, isothermal  # noqa: E402
-from jaxsinter.simulate import StopCondition, simulate_batch  # noqa: E402
-from jaxsinter.size_distribution import SizeDistribution  # noqa: E402
+from jaxsinter.core.engine import StepOptions  # noqa: E402
+from jaxsinter.packing.generate import generate_packing, generate_porous_packing  # noqa: E402
+from jaxsinter.core.params import COPPER, delta_b, make_params  # noqa: E402
+from jaxsinter.core.schedule import from_segments, isothermal  # noqa: E402
+from jaxsinter.run.simulate import StopCondition, simulate_batch  # noqa: E402
+from jaxsinter.core.size_distribution import SizeDistribution  # noqa: E402
 
 T_REF_K = 1323.0
 DELTA_FACTOR = 25.0

@@ -103,10 +103,10 @@ def sample_meta() -> dict:
 
 
 def _run_engine(meta, seeds, n, step):
-    from jaxsinter.engine import StepOptions
-    from jaxsinter.params import make_params
-    from jaxsinter.schedule import isothermal
-    from jaxsinter.simulate import StopCondition, simulate_batch
+    from jaxsinter.core.engine import StepOptions
+    from jaxsinter.core.params import make_params
+    from jaxsinter.core.schedule import isothermal
+    from jaxsinter.run.simulate import StopCondition, simulate_batch
 
     from fitting.model import MasterCurve
     from fitting.production import packing_for_sample
@@ -146,7 +146,7 @@ def load_masters(path):
 
 
 def _schedule(name):
-    from jaxsinter.schedule import from_segments
+    from jaxsinter.core.schedule import from_segments
 
     spec = SCHEDULES[name]
     return from_segments(spec["T_start_K"], spec["segments"])

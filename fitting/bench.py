@@ -41,10 +41,10 @@ def _setup(n: int, seed: int = 3, chunk_steps: int = 50, t_end_s: float = 3.0):
     import jax.numpy as jnp
     from jax_md import partition, space
 
-    from jaxsinter import engine
-    from jaxsinter.packing import generate_packing
-    from jaxsinter.params import COPPER, make_params
-    from jaxsinter.size_distribution import SizeDistribution
+    from jaxsinter.core import engine
+    from jaxsinter.packing.generate import generate_packing
+    from jaxsinter.core.params import COPPER, make_params
+    from jaxsinter.core.size_distribution import SizeDistribution
 
     pk = generate_packing(SizeDistribution.uniform(25.0, 35.0), n=n, relative_density=0.64, seed=seed)
     dt = jnp.float64
@@ -190,7 +190,7 @@ def surrogate_fit_cost() -> dict:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from jaxsinter.schedule import from_segments, isothermal
+    from jaxsinter.core.schedule import from_segments, isothermal
 
     from . import calibrate as cal
     from . import model as mdl

@@ -490,9 +490,9 @@ def engine_residuals_and_jacobian(packing, runs, params, names, options=None):
     d rho(t_i)/dp = rho_p(step) - (d rho/dt) t_p(step), interpolated at t_i.
     Returns (r (n,), J (n, k), results).
     """
-    from jaxsinter.engine import StepOptions
-    from jaxsinter.schedule import Schedule
-    from jaxsinter.simulate import simulate_batch
+    from jaxsinter.core.engine import StepOptions
+    from jaxsinter.core.schedule import Schedule
+    from jaxsinter.run.simulate import simulate_batch
 
     names = tuple(names)
     tan = engine_tangents(params, names)
@@ -589,7 +589,7 @@ def engine_settings(cfg: dict, T_ref_K: float | None = None) -> "mdl.EngineSetti
     cache = "" if cache == "none" else (cache or mdl.default_cache_dir())
     n = int(s.get("n_particles", 0)) or None
     T_ref = float(m.get("T_ref_K", T_ref_K if T_ref_K is not None else 1323.0))
-    from jaxsinter.schedule import check_kelvin
+    from jaxsinter.core.schedule import check_kelvin
 
     check_kelvin("[model].T_ref_K", T_ref)
     opts = step_options_from_config(s.get("step_options", {}))

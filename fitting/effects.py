@@ -25,7 +25,7 @@ from typing import Callable
 
 import jax.numpy as jnp
 
-from jaxsinter.params import R_GAS
+from jaxsinter.core.params import R_GAS
 
 GRAIN_GROWTH_EXPONENT = 3.0  # m in G^m - G0^m = k_g t (grain-boundary-controlled coarsening)
 NECK_TIME_EXPONENT = 4.0  # time to a given neck a/R scales as R^4 (docs/physics.md, checks)

@@ -14,7 +14,7 @@ simulation setting ([simulation].n_particles of the fitter's configuration); old
 carry it still read (with a DeprecationWarning where it is used).
 
 A run's declared ``schedule`` (``{"T_start_K", "segments": [...]}`` as
-:func:`jaxsinter.schedule.from_segments`; its time 0 is the CSV's ``time_s = 0``) is checked
+:func:`jaxsinter.core.schedule.from_segments`; its time 0 is the CSV's ``time_s = 0``) is checked
 against the measured temperature column: a difference beyond ``schedule_tolerance_K`` (default
 25 K; sample-level or per run) is an error - with the Celsius hint when the column sits
 273 K below the schedule - and smaller differences are reported (``MeasuredRun.schedule_check``).
@@ -195,8 +195,8 @@ def _temperature_unit(source: str, header, declared) -> str:
 
 
 def schedule_from_json(source: str, d: dict):
-    """The declared schedule ``{"T_start_K", "segments"}`` as a :class:`jaxsinter.schedule.Schedule`."""
-    from jaxsinter.schedule import from_segments
+    """The declared schedule ``{"T_start_K", "segments"}`` as a :class:`jaxsinter.core.schedule.Schedule`."""
+    from jaxsinter.core.schedule import from_segments
 
     if not isinstance(d, dict) or "T_start_K" not in d or "segments" not in d:
         raise InputError(f"{source}: schedule", d, 'need {"T_start_K": K, "segments": [...]}')

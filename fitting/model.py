@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsinter.errors import InputError
-from jaxsinter.params import R_GAS
+from jaxsinter.core.params import R_GAS
 
 from . import effects as fx
 from .effects import Parameter  # noqa: F401  (the parameter type of every model parameter)

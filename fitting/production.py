@@ -4,7 +4,7 @@ One engine run per packing realisation (isothermal at T_ref, to a stop density) 
 curve rho(Theta) that the Theta-surrogate of :mod:`fitting.model` maps onto any schedule
 (docs/physics.md, master sintering curve). The cache never serves a curve made with other
 settings: its key holds every input that changes a master curve (contact parameters, the full
-:class:`jaxsinter.engine.StepOptions`, stop density, particle count, packing description, seed)
+:class:`jaxsinter.core.engine.StepOptions`, stop density, particle count, packing description, seed)
 and a hash of every installed source file of ``jaxsinter`` and ``fitting`` (found through the
 imported modules' ``__file__``, never through the working directory) plus the jax and jax-md
 versions. A cache file also stores its key material and is ignored when that differs.
@@ -24,7 +24,7 @@ import warnings
 
 import numpy as np
 
-from jaxsinter.engine import StepOptions
+from jaxsinter.core.engine import StepOptions
 from jaxsinter.errors import InputError
 
 DEFAULT_N_PARTICLES = 120  # fitter N when neither the config nor an old sample file gives one
@@ -32,7 +32,7 @@ DEFAULT_N_PARTICLES = 120  # fitter N when neither the config nor an old sample 
 
 def dist_from_dict(d: dict):
     """SizeDistribution from a JSON description (kinds: lognormal, uniform, histogram, tabulated_cdf)."""
-    from jaxsinter.size_distribution import SizeDistribution
+    from jaxsinter.core.size_distribution import SizeDistribution
 
     d = dict(d)
     kind = d.pop("kind", None)
@@ -72,7 +72,7 @@ def resolve_n_particles(n, meta: dict) -> int:
 def packing_for_sample(meta: dict, seed: int, n: int | None = None):
     """A packing realisation of a sample description (JSON sidecar) with the fitter's own seed
     and particle count ``n`` (see :func:`resolve_n_particles`)."""
-    from jaxsinter.packing import generate_packing, generate_porous_packing
+    from jaxsinter.packing.generate import generate_packing, generate_porous_packing
 
     n = resolve_n_particles(n, meta)
     dist = dist_from_dict(meta["size_distribution"])
@@ -141,10 +141,10 @@ class EngineSettings:
 def source_files() -> list[tuple[str, pathlib.Path]]:
     """(name, path) of every .py file of the imported ``jaxsinter`` and ``fitting`` packages,
     located through ``__file__`` of modules the fitter imports (never the working directory)."""
-    import jaxsinter.engine
+    import jaxsinter
 
     out = []
-    for root in (pathlib.Path(jaxsinter.engine.__file__).resolve().parent, pathlib.Path(__file__).resolve().parent):
+    for root in (pathlib.Path(jaxsinter.__file__).resolve().parent, pathlib.Path(__file__).resolve().parent):
         out += [(f"{root.name}/{f.relative_to(root).as_posix()}", f) for f in sorted(root.rglob("*.py"))]
     return out
 
@@ -195,9 +195,9 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
     Results are cached on disk under ``settings.cache_dir`` (see the module docstring). With a
     ``log`` the engine shows its progress bar.
     """
-    from jaxsinter.params import make_params
-    from jaxsinter.schedule import isothermal
-    from jaxsinter.simulate import StopCondition, simulate_batch
+    from jaxsinter.core.params import make_params
+    from jaxsinter.core.schedule import isothermal
+    from jaxsinter.run.simulate import StopCondition, simulate_batch
 
     from .model import MasterCurve
 

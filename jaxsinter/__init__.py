@@ -20,8 +20,16 @@ Example (README.md runs the same)::
     schedule = js.from_segments(773.0, [{"ramp_K_per_min": 20.0, "to_K": 1323.0}, {"hold_s": 3600.0}])
     result = js.simulate(packing, params, schedule, js.CellControl.free(), js.StopCondition(density=0.66))
 
-``jaxsinter.simulate`` is the function; its module's other names are imported with
-``from jaxsinter.simulate import ...``.
+Layers (each imports only those below it; checked by import-linter, pyproject.toml):
+
+  cli, bench   command lines (``jaxsinter ...``) and benchmarks (``python -m jaxsinter.bench ...``)
+  tomo         synthetic tomograms, segmentation, tracking, mean-field analysis
+  mlcc         Ni-electrode model, discontinuity metric, process sweeps and their files
+  io           dp3D, HDF5 run and packing files, TOML run configurations
+  packing      packing generation and compaction
+  run          host driver (``simulate``, ``simulate_batch``), run health
+  core         contact law, rate problem, time step, parameters, schedules, packings, size distributions
+  errors       the exceptions every layer raises
 """
 # Double precision before any array exists, because the physics is wrong in float32:
 # Delta_b = Omega delta_b D_0b exp(-Q_b/R_g T) / (k_B T) passes through Omega delta_b D_0b = 6e-44
@@ -33,22 +41,21 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-# ``jaxsinter.simulate`` is both a submodule and the function users call: importing the function
-# here, before anything else can import the submodule, keeps the package attribute the function.
-from .simulate import CellControl, RunResult, StopCondition, simulate, simulate_batch  # noqa: E402
+from .run.simulate import CellControl, RunResult, StopCondition, simulate, simulate_batch  # noqa: E402
 from . import lazy_exports as _lazy  # noqa: E402
 
-# everything else is imported on first use, so that ``import jaxsinter.io_dp3d`` (or a command
+# everything else is imported on first use, so that ``import jaxsinter.io.dp3d`` (or a command
 # line) does not load the I/O, packing and configuration layers it does not need
 _WHERE = {
-    "StepOptions": "engine", "InputError": "errors", "read_coordinates": "io_dp3d", "read_run": "io_hdf5",
-    "load_packing": "io_packing", "save_packing": "io_packing",
-    "generate_mlcc_layer": "packing", "generate_packing": "packing", "generate_porous_packing": "packing",
-    "read_particle_csv": "packing",
-    "ALUMINA": "params", "COPPER": "params", "NICKEL": "params", "Material": "params", "SinterParams": "params",
-    "make_params": "params", "params_from_materials": "params",
-    "Packing": "particles", "Schedule": "schedule", "from_segments": "schedule", "isothermal": "schedule",
-    "SizeDistribution": "size_distribution", "load_run_config": "config", "run_to_file": "run_file",
+    "InputError": "errors", "StepOptions": "core.engine",
+    "ALUMINA": "core.params", "COPPER": "core.params", "NICKEL": "core.params", "Material": "core.params",
+    "SinterParams": "core.params", "make_params": "core.params", "params_from_materials": "core.params",
+    "Packing": "core.particles", "SizeDistribution": "core.size_distribution",
+    "Schedule": "core.schedule", "from_segments": "core.schedule", "isothermal": "core.schedule",
+    "generate_mlcc_layer": "packing.generate", "generate_packing": "packing.generate",
+    "generate_porous_packing": "packing.generate", "read_particle_csv": "packing.generate",
+    "read_coordinates": "io.dp3d", "read_run": "io.hdf5", "load_packing": "io.packing_file",
+    "save_packing": "io.packing_file", "load_run_config": "io.config", "run_to_file": "io.run_file",
 }
 
 __all__, __getattr__, __dir__ = _lazy.lazy_exports(

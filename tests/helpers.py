@@ -5,7 +5,7 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxsinter.particles import Packing
+from jaxsinter.core.particles import Packing
 
 # dp3D's 400-particle copper example, copied into the repository (data_reference/dp3d_cu400/README.md)
 DP3D_CU400 = Path(__file__).resolve().parents[1] / "data_reference" / "dp3d_cu400"

@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from jaxsinter.config import parse_run_config
+from jaxsinter.io.config import parse_run_config
 from jaxsinter.errors import InputError
-from jaxsinter.particles import Packing
-from jaxsinter.schedule import Schedule, from_segments
+from jaxsinter.core.particles import Packing
+from jaxsinter.core.schedule import Schedule, from_segments
 
 from helpers import DP3D_CU400, pair_packing
 

@@ -1,7 +1,7 @@
 """Every ``jaxsinter`` subcommand ends bad input with one line on stderr and exit status 2."""
 from __future__ import annotations
 
-from jaxsinter.cli import main
+from jaxsinter.cli.main import main
 
 
 def _one_error_line(capsys) -> str:

@@ -9,7 +9,7 @@ import h5py
 import numpy as np
 import pytest
 
-from jaxsinter.io_hdf5 import read_run
+from jaxsinter.io.hdf5 import read_run
 
 from helpers import DP3D_CU400
 

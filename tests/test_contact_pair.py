@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from scipy import integrate
 
-from jaxsinter import params as P
-from jaxsinter import rate_problem as rp
-from jaxsinter.engine import LIMIT_KINDS, StepOptions
-from jaxsinter.schedule import isothermal
-from jaxsinter.simulate import CellControl, StopCondition, simulate
+from jaxsinter.core import params as P
+from jaxsinter.core import rate_problem as rp
+from jaxsinter.core.engine import LIMIT_KINDS, StepOptions
+from jaxsinter.core.schedule import isothermal
+from jaxsinter.run.simulate import CellControl, StopCondition, simulate
 
 from helpers import pair_packing
 

@@ -2,9 +2,9 @@
 import numpy as np
 import pytest
 
-from jaxsinter.discontinuity import discontinuity, discontinuity_from_arrays, periodic_label, rasterise_discs
+from jaxsinter.mlcc.discontinuity import discontinuity, discontinuity_from_arrays, periodic_label, rasterise_discs
 from jaxsinter.errors import InputError
-from jaxsinter.particles import Packing
+from jaxsinter.core.particles import Packing
 
 L = 1e-6  # lattice spacing (m)
 

@@ -9,8 +9,8 @@ from fitting import calibrate as cal
 from fitting import effects as fx
 from fitting import model as mdl
 from fitting.discover import applicable
-from jaxsinter.params import R_GAS
-from jaxsinter.schedule import from_segments
+from jaxsinter.core.params import R_GAS
+from jaxsinter.core.schedule import from_segments
 
 T_REF = 1323.0
 LOGD = float(np.log(6e-27))

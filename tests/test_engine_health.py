@@ -5,13 +5,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from jaxsinter import params as P
-from jaxsinter.engine import StepOptions
+from jaxsinter.core import params as P
+from jaxsinter.core.engine import StepOptions
 from jaxsinter.errors import SolverError, StallError
-from jaxsinter.io_packing import load_packing
-from jaxsinter.run_health import StallCheck
-from jaxsinter.schedule import isothermal
-from jaxsinter.simulate import CellControl, StopCondition, simulate
+from jaxsinter.io.packing_file import load_packing
+from jaxsinter.run.health import StallCheck
+from jaxsinter.core.schedule import isothermal
+from jaxsinter.run.simulate import CellControl, StopCondition, simulate
 
 
 T_AL = 1773.0

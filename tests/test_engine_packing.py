@@ -4,12 +4,12 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsinter import params as P
-from jaxsinter.engine import StepOptions
-from jaxsinter.io_dp3d import read_coordinates
-from jaxsinter.rate_problem import VOIGT
-from jaxsinter.schedule import isothermal
-from jaxsinter.simulate import CellControl, StopCondition, simulate, simulate_batch
+from jaxsinter.core import params as P
+from jaxsinter.core.engine import StepOptions
+from jaxsinter.io.dp3d import read_coordinates
+from jaxsinter.core.rate_problem import VOIGT
+from jaxsinter.core.schedule import isothermal
+from jaxsinter.run.simulate import CellControl, StopCondition, simulate, simulate_batch
 
 from helpers import DP3D_CU400
 
@@ -93,7 +93,7 @@ def test_convergence_in_step_and_tolerance(cu400, cu_params):
 @pytest.fixture(scope="module")
 def small_case(cu400, cu_params):
     """A short time-limited run on the dp3D packing (final density depends on every parameter)."""
-    from jaxsinter.schedule import from_segments
+    from jaxsinter.core.schedule import from_segments
     # a ramp then a hold, so that Q_b matters: 1323 K -> 1373 K at 100 K/min, hold, stop at 40 s
     return cu400, cu_params, from_segments(1323.15, [{"ramp_K_per_min": 100.0, "to_K": T_1100C},
                                                      {"hold_s": 100.0}]), StopCondition(time_s=40.0)
@@ -174,7 +174,7 @@ def test_neighbour_list_holds_every_contact_and_check_can_fail(cu400):
     with one contact removed fails it."""
     import dataclasses
 
-    from jaxsinter.simulate import _DISPLACEMENT, _holds, _Neighbours
+    from jaxsinter.run.simulate import _DISPLACEMENT, _holds, _Neighbours
 
     s = jnp.asarray(cu400.fractional_positions())
     H = jnp.asarray(cu400.cell_m)
@@ -183,7 +183,7 @@ def test_neighbour_list_holds_every_contact_and_check_can_fail(cu400):
     nb = nbr.allocate(s, H, cu400.radii_m)
     assert _holds(s, H, nb, cu400.radii_m) and not nbr.brute_force
     idx = np.asarray(nb.idx).copy()
-    from jaxsinter.particles import pair_overlaps
+    from jaxsinter.core.particles import pair_overlaps
 
     i, j, _ = pair_overlaps(np.asarray(s) @ np.asarray(H).T, cu400.radii_m, cu400.cell_m)
     k = np.flatnonzero(((idx[0] == i[0]) & (idx[1] == j[0])) | ((idx[0] == j[0]) & (idx[1] == i[0])))

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 from jax_md import partition
 
-from jaxsinter import engine
-from jaxsinter import params as P
-from jaxsinter.io_packing import load_packing
-from jaxsinter.simulate import _DISPLACEMENT
+from jaxsinter.core import engine
+from jaxsinter.core import params as P
+from jaxsinter.io.packing_file import load_packing
+from jaxsinter.run.simulate import _DISPLACEMENT
 
 T_REF, T_RUN = 1773.0, 1750.0
 ALUMINA = Path(__file__).parent / "data" / "alumina_lognormal_n120.h5"

@@ -4,10 +4,10 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from jaxsinter import params as P
-from jaxsinter import rate_problem as rp
-from jaxsinter.engine import StepOptions
-from jaxsinter.io_dp3d import read_coordinates
+from jaxsinter.core import params as P
+from jaxsinter.core import rate_problem as rp
+from jaxsinter.core.engine import StepOptions
+from jaxsinter.io.dp3d import read_coordinates
 
 from helpers import DP3D_CU400
 
@@ -21,7 +21,7 @@ def _system(pk, free_mask, bending):
     pr = P.params_from_materials([P.COPPER], T_ref_K=1373.15, eta=0.01)
     pp = pr.pair
     s, H = jnp.asarray(pk.fractional_positions()), jnp.asarray(pk.cell_m)
-    from jaxsinter.particles import pair_overlaps
+    from jaxsinter.core.particles import pair_overlaps
 
     i, j, _ = pair_overlaps(pk.positions_m, pk.radii_m * 1.05, pk.cell_m)  # contacts and near gaps
     idx = jnp.asarray(np.stack([i, j]).astype(np.int32))

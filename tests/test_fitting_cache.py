@@ -1,7 +1,7 @@
 """The master-curve cache never serves a curve made with other settings (fast; no engine run).
 
 The key must change with every option that changes a master curve (each field of
-jaxsinter.engine.StepOptions, stop density, particle count, contact parameters, packing
+jaxsinter.core.engine.StepOptions, stop density, particle count, contact parameters, packing
 description, seed) and with the code and library versions; it must not change with the working
 directory. A stale file that carries other key material is never served.
 """
@@ -17,7 +17,7 @@ import pytest
 
 from fitting import model as mdl
 from fitting import production as prod
-from jaxsinter.engine import StepOptions
+from jaxsinter.core.engine import StepOptions
 
 META = dict(sample="s", size_distribution=dict(kind="lognormal", quantity="diameter", median_um=0.3, sigma=0.3,
                                                truncate_um=[0.12, 0.75]),
@@ -61,14 +61,14 @@ def test_sample_and_seed_change_the_key_and_cache_dir_does_not():
 def test_hashed_sources_are_every_file_of_both_installed_packages():
     names = {n for n, _ in prod.source_files()}
     import fitting
-    import jaxsinter.engine
+    import jaxsinter
 
-    for pkg_file, pkg in ((jaxsinter.engine.__file__, "jaxsinter"), (fitting.__file__, "fitting")):
+    for pkg_file, pkg in ((jaxsinter.__file__, "jaxsinter"), (fitting.__file__, "fitting")):
         root = pathlib.Path(pkg_file).resolve().parent
         expect = {f"{pkg}/{f.relative_to(root).as_posix()}" for f in root.rglob("*.py")}
         assert expect and expect <= names, sorted(expect - names)
     # not a hand-kept list: modules the old list left out are in
-    assert {"jaxsinter/io_hdf5.py", "jaxsinter/schedule.py", "fitting/model.py", "fitting/production.py"} <= names
+    assert {"jaxsinter/io/hdf5.py", "jaxsinter/core/schedule.py", "fitting/model.py", "fitting/production.py"} <= names
 
 
 def test_library_versions_are_part_of_the_key(monkeypatch):
@@ -117,8 +117,8 @@ def _no_engine(monkeypatch):
         raise Simulated
 
     monkeypatch.setattr(prod, "packing_for_sample", lambda *a, **k: None)
-    # the module (jaxsinter.simulate as an attribute may be the re-exported function)
-    monkeypatch.setattr(importlib.import_module("jaxsinter.simulate"), "simulate_batch", refuse)
+    # the module (jaxsinter.run.simulate as an attribute may be the re-exported function)
+    monkeypatch.setattr(importlib.import_module("jaxsinter.run.simulate"), "simulate_batch", refuse)
 
 
 def _write(st, seed, curve, material=None):

@@ -20,11 +20,11 @@ import pytest
 from fitting import calibrate as cal
 from fitting import model as mdl
 from fitting.measured import MeasuredRun
-from jaxsinter.engine import StepOptions
-from jaxsinter.packing import generate_packing
-from jaxsinter.params import COPPER, make_params
-from jaxsinter.schedule import isothermal
-from jaxsinter.size_distribution import SizeDistribution
+from jaxsinter.core.engine import StepOptions
+from jaxsinter.packing.generate import generate_packing
+from jaxsinter.core.params import COPPER, make_params
+from jaxsinter.core.schedule import isothermal
+from jaxsinter.core.size_distribution import SizeDistribution
 
 T_REF = 1323.0
 LOGD = float(np.log(6e-27))

@@ -4,8 +4,8 @@ import pytest
 
 from fitting import calibrate as cal
 from fitting import model as mdl
-from jaxsinter.params import R_GAS
-from jaxsinter.schedule import from_segments, isothermal
+from jaxsinter.core.params import R_GAS
+from jaxsinter.core.schedule import from_segments, isothermal
 
 T_REF = 1323.0
 LOGD = float(np.log(6e-27))

@@ -204,12 +204,12 @@ def test_delta_b_is_float64_without_x64_set_by_the_caller():
     """Delta_b of Cu at 1323 K is 2.4e-28 m^6/J/s; in float32 Omega delta_b D_0b = 6e-44 is
     subnormal and the product underflows (0.0 before the library enabled x64 itself). Importing
     the library must give the float64 value (``fitting`` imports ``jaxsinter`` first)."""
-    code = ("from jaxsinter import params as p; c = p.COPPER; "
+    code = ("from jaxsinter.core import params as p; c = p.COPPER; "
             "print(repr(float(p.delta_b(1323.0, c.delta_D0b, c.Q_b, c.omega))))")
     env = {k: v for k, v in os.environ.items() if not k.startswith("JAX_")}
     out = subprocess.run([sys.executable, "-c", code], env=env, cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr[-2000:]
-    from jaxsinter.params import COPPER, K_BOLTZMANN, R_GAS
+    from jaxsinter.core.params import COPPER, K_BOLTZMANN, R_GAS
 
     T = 1323.0
     ref = COPPER.omega * COPPER.delta_D0b * np.exp(-COPPER.Q_b / (R_GAS * T)) / (K_BOLTZMANN * T)

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from jaxsinter.errors import InputError
-from jaxsinter.io_dp3d import (material_name_from_label, parse_coordinates, parse_input, read_coordinate_table,
+from jaxsinter.io.dp3d import (material_name_from_label, parse_coordinates, parse_input, read_coordinate_table,
                                read_coordinates, read_input, write_coordinates)
-from jaxsinter.params import COPPER
-from jaxsinter.particles import Packing
+from jaxsinter.core.params import COPPER
+from jaxsinter.core.particles import Packing
 
 
 def reference_dir() -> Path:

@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from jaxsinter.errors import InputError
-from jaxsinter.io_hdf5 import VARIABLE, RunWriter, last_checkpoint, read_run
-from jaxsinter.params import COPPER, params_from_materials
-from jaxsinter.particles import Packing
+from jaxsinter.io.hdf5 import VARIABLE, RunWriter, last_checkpoint, read_run
+from jaxsinter.core.params import COPPER, params_from_materials
+from jaxsinter.core.particles import Packing
 
 N = 4
 UNITS = {"time_s": "s", "density": "1"}

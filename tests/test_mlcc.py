@@ -4,9 +4,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from jaxsinter import mlcc
+from jaxsinter.mlcc.model import model as mlcc
 from jaxsinter.errors import InputError
-from jaxsinter.params import NICKEL, R_GAS
+from jaxsinter.core.params import NICKEL, R_GAS
 
 
 def test_pair_table_and_additive_floor():
@@ -104,10 +104,10 @@ def test_constrained_film_opens_discontinuities_free_film_closes_them(tmp_path):
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    from jaxsinter.discontinuity import DiscontinuityTracker, discontinuity
-    from jaxsinter.engine import StepOptions
-    from jaxsinter.io_packing import load_packing, save_packing
-    from jaxsinter.simulate import StopCondition, simulate_batch
+    from jaxsinter.mlcc.discontinuity import DiscontinuityTracker, discontinuity
+    from jaxsinter.core.engine import StepOptions
+    from jaxsinter.io.packing_file import load_packing, save_packing
+    from jaxsinter.run.simulate import StopCondition, simulate_batch
 
     p = mlcc.make_film(seed=0)
     m = mlcc.MLCCModel()
@@ -208,9 +208,9 @@ def test_neck_additive_film_is_the_bare_film_on_a_stretched_time_axis():
     import jax
     import jax.numpy as jnp
 
-    from jaxsinter.engine import StepOptions
-    from jaxsinter.schedule import from_segments
-    from jaxsinter.simulate import StopCondition, simulate_batch
+    from jaxsinter.core.engine import StepOptions
+    from jaxsinter.core.schedule import from_segments
+    from jaxsinter.run.simulate import StopCondition, simulate_batch
 
     jax.config.update("jax_enable_x64", True)
     pk = mlcc.make_film(seed=0, lateral_size_um=3.5)

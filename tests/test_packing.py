@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from jaxsinter import compaction
+from jaxsinter.packing.generate import compaction
 from jaxsinter.errors import InputError
-from jaxsinter.io_packing import load_packing
-from jaxsinter.pack_cli import main as pack_main
-from jaxsinter.packing import (MAX_OVERLAP_FRACTION, generate_mlcc_layer, generate_packing,
+from jaxsinter.io.packing_file import load_packing
+from jaxsinter.cli.pack import main as pack_main
+from jaxsinter.packing.generate import (MAX_OVERLAP_FRACTION, generate_mlcc_layer, generate_packing,
                                generate_porous_packing, packing_stats, read_particle_csv)
-from jaxsinter.size_distribution import SizeDistribution
+from jaxsinter.core.size_distribution import SizeDistribution
 
 DIST = SizeDistribution.lognormal(20.0, 0.25, "diameter", truncate_um=(8.0, 50.0))
 N_FAST = 500

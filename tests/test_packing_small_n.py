@@ -3,16 +3,16 @@
 The four powders of the issue (lognormal by number, median diameter 30 µm, sigma 0.35) at
 N = 200 and 0.62 used to end with overlaps of 2.2-3.3 smaller radii: jax-md's neighbour list
 computed wrong distances (an XLA CPU miscompile of the vmapped 3x3 box transform past 16 384
-pairs, see jaxsinter.compaction) and the packer never saw the overlapping pairs.
+pairs, see jaxsinter.packing.compaction) and the packer never saw the overlapping pairs.
 """
 import jax
 import numpy as np
 import pytest
 
-from jaxsinter.compaction import CAPTURE_GAP_FRACTION, SKIN, _prune, pair_list
+from jaxsinter.packing.compaction import CAPTURE_GAP_FRACTION, SKIN, _prune, pair_list
 from jaxsinter.errors import InputError
-from jaxsinter.packing import MAX_OVERLAP_FRACTION, generate_packing, packing_stats
-from jaxsinter.size_distribution import SizeDistribution
+from jaxsinter.packing.generate import MAX_OVERLAP_FRACTION, generate_packing, packing_stats
+from jaxsinter.core.size_distribution import SizeDistribution
 
 POWDERS = [(20.0, 45.0), (15.0, 60.0), (10.0, 90.0), (27.0, 33.0)]
 

@@ -1,14 +1,14 @@
 """The neighbour-list displacement is exact for batches past XLA-CPU's miscompiled size.
 
 jax-md's ``periodic_general`` metric under ``jit(vmap)`` goes wrong past 16 384 rows in float64 on
-jaxlib 0.10.2 (jaxsinter/periodic.py); these batches are 40 000 rows.
+jaxlib 0.10.2 (jaxsinter/core/periodic.py); these batches are 40 000 rows.
 """
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax_md import space
 
-from jaxsinter.periodic import fractional_displacement
+from jaxsinter.core.periodic import fractional_displacement
 
 CELL = np.array([[11.5, 0.3, 0.1], [0.0, 10.9, 0.2], [0.0, 0.0, 12.1]])
 

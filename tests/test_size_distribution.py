@@ -4,7 +4,7 @@ import pytest
 from scipy import stats
 
 from jaxsinter.errors import InputError
-from jaxsinter.size_distribution import SizeDistribution, jamming_density_estimate
+from jaxsinter.core.size_distribution import SizeDistribution, jamming_density_estimate
 
 N = 4000
 

@@ -49,12 +49,13 @@ def test_public_api_imports_in_float64_from_outside_the_checkout(tmp_path):
     code = """
 import jax
 import jaxsinter, fitting
+import jaxsinter.core.params
 assert jax.config.jax_enable_x64, "import jaxsinter must switch JAX to float64"
 missing = [n for m in (jaxsinter, fitting) for n in m.__all__ if not hasattr(m, n)]
 assert not missing, missing
 assert callable(jaxsinter.simulate) and isinstance(jaxsinter.CellControl.free(), jaxsinter.CellControl)
 c = jaxsinter.COPPER
-print(float(jaxsinter.params.delta_b(1323.0, c.delta_D0b, c.Q_b, c.omega)))
+print(float(jaxsinter.core.params.delta_b(1323.0, c.delta_D0b, c.Q_b, c.omega)))
 """
     delta_b = float(_python(code, tmp_path).split()[-1])
     # Omega delta_b D_0b exp(-Q_b / R_g T) / (k_B T) for Cu at 1323 K in Python floats (float64,

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from jaxsinter import sweep
+from jaxsinter.mlcc.model import sweep
 from jaxsinter.errors import InputError
 
 # A short run (80 steps from 1000 degC) of the default film (neck moments on, the sweep default):
@@ -120,7 +120,7 @@ SHARD_SCRIPT = """
 import json, sys, jax
 jax.config.update("jax_enable_x64", True)
 assert len(jax.devices()) == 2, jax.devices()
-from jaxsinter import sweep
+from jaxsinter.mlcc.model import sweep
 cfg = sweep.load_config(json.loads(sys.argv[1]))
 vary = json.loads(sys.argv[2])
 a = sweep.run_sweep(cfg, vary, seeds=1, batch=True, shard=True)
@@ -180,7 +180,7 @@ class _Killed(Exception):
 def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
     import jax
 
-    from jaxsinter.sweep_file import SweepFile
+    from jaxsinter.mlcc.sweep_file import SweepFile
 
     jax.config.update("jax_enable_x64", True)
     cfg = sweep.load_config(SMALL_CFG)
@@ -249,7 +249,7 @@ def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
 
 
 def test_sweep_command_line_writes_plots_and_resumes(tmp_path, capsys):
-    from jaxsinter.sweep_cli import main
+    from jaxsinter.cli.sweep import main
 
     cfg = tmp_path / "film.toml"
     cfg.write_text('[packing]\nlateral_size_um = 3.5\n[schedule]\nT_start_C = 1000.0\n'

@@ -6,7 +6,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from jaxsinter.cli import main
+from jaxsinter.cli.main import main
 
 RUN = pathlib.Path(__file__).parent / "data" / "tomo_run" / "run.h5"
 
@@ -42,7 +42,7 @@ def test_render_segment_track_analyse(tmp_path, capsys):
 
 
 def test_measured_powder_feeds_the_packer(tmp_path):
-    from jaxsinter.pack_cli import build_from_config, distribution_from_table
+    from jaxsinter.cli.pack import build_from_config, distribution_from_table
     from jaxsinter.tomo.measure import measured_powder
 
     stack, csv = tmp_path / "s.h5", tmp_path / "p.csv"

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from jaxsinter.io_hdf5 import read_run
+from jaxsinter.io.hdf5 import read_run
 from jaxsinter.tomo.meanfield import analyse, tracks_from_run
 from jaxsinter.tomo.measure import interior_radii
 from jaxsinter.tomo.render import render_run_frame

@@ -1,11 +1,11 @@
 """Images -> DEM inputs: Miles-Lantuejoul border correction, the measured powder table, and the
-electrode discontinuity of a 3-D Ni image against the DEM definition (jaxsinter.discontinuity)."""
+electrode discontinuity of a 3-D Ni image against the DEM definition (jaxsinter.mlcc.discontinuity)."""
 import numpy as np
 import pytest
 
-from jaxsinter.discontinuity import discontinuity
+from jaxsinter.mlcc.discontinuity import discontinuity
 from jaxsinter.errors import InputError
-from jaxsinter.particles import Packing
+from jaxsinter.core.particles import Packing
 from jaxsinter.tomo.measure import empirical_distribution, image_discontinuity, interior_radii, miles_weights
 from jaxsinter.tomo.render import render_packing
 

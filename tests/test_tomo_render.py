@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from jaxsinter.errors import InputError
-from jaxsinter.io_packing import load_packing
+from jaxsinter.io.packing_file import load_packing
 from jaxsinter.tomo.render import render_packing, render_spheres
 
 RUN = pathlib.Path(__file__).parent / "data" / "tomo_run" / "run.h5"

@@ -1,6 +1,6 @@
 """Segmentation of synthetic tomograms with known spheres: detection, centres, radii, bad input.
 
-Ground truth: tests/tomo_synth.py packings (numpy relaxation, not jaxsinter.packing) rendered by
+Ground truth: tests/tomo_synth.py packings (numpy relaxation, not jaxsinter.packing.generate) rendered by
 jaxsinter.tomo.render with partial-volume voxels, blur sigma = 1 voxel and noise 0.05 of the
 contrast, mean radius 8 voxels. "Interior" = the whole sphere at least 2 voxels (the blur's reach)
 inside the stack; a particle counts as found when a non-border detection lies within R/2 of its
@@ -140,7 +140,7 @@ def test_stack_axes_and_origin_convention(tmp_path):
 
 
 def test_particle_csv_is_what_read_particle_csv_reads(tmp_path):
-    from jaxsinter.packing import read_particle_csv
+    from jaxsinter.packing.generate import read_particle_csv
     from jaxsinter.tomo.io import write_particle_table
 
     c, r, shape, img, _ = _scan("monodisperse", 0, n=40)

@@ -3,7 +3,7 @@
 Spheres are dropped at random in a periodic box and pushed apart pairwise until no overlap
 exceeds ``tol`` of the smaller radius (a few hundred vectorised iterations at density <= 0.6);
 ``max_overlap`` then grows every radius by one factor, chosen so that the largest contact
-overlap is exactly that fraction of the pair's smaller radius (sintered necks). Independent of jaxsinter.packing on purpose: the truth must not come from the
+overlap is exactly that fraction of the pair's smaller radius (sintered necks). Independent of jaxsinter.packing.generate on purpose: the truth must not come from the
 code under test's neighbours.
 """
 from __future__ import annotations

@@ -6,7 +6,7 @@ Conventions (every module of this package):
   the corner of voxel (0, 0, 0), so the centre of voxel ``[k, j, i]`` lies at
   ``((i + 1/2) v, (j + 1/2) v, (k + 1/2) v)`` for the voxel edge ``v``;
 - positions and sizes in tables are µm (``*_um`` names), as in the particle CSV that
-  :func:`jaxsinter.packing.read_particle_csv` reads (header ``x,y,z,r``); DEM objects stay SI.
+  :func:`jaxsinter.packing.generate.read_particle_csv` reads (header ``x,y,z,r``); DEM objects stay SI.
 
 Modules: :mod:`.io` (TIFF/HDF5 volumes, particle tables), :mod:`.render` (synthetic tomograms
 from packings and run frames), :mod:`.segment` (threshold + distance transform + watershed),

@@ -7,7 +7,7 @@
     jaxsinter tomo track SCAN1.csv SCAN2.csv [...] --out TRACKS.csv [--gate G]
     jaxsinter tomo analyse TRACKS.csv|RUN.h5 --out REPORT.json [--plot FIG.png --plane xz --amplify A]
 
-``segment`` writes PARTICLES.csv (x,y,z,r µm: what jaxsinter.packing.read_particle_csv and
+``segment`` writes PARTICLES.csv (x,y,z,r µm: what jaxsinter.packing.generate.read_particle_csv and
 ``[packing] csv`` read) with PARTICLES.extra.csv and PARTICLES.json beside it. ``track`` writes
 TRACKS.csv (track,scan,x,y,z,r) and TRACKS.json (lost, new and ambiguous particles per scan pair,
 the densities of the scans). ``analyse`` writes the mean-field report (affine shrinkage,
@@ -55,8 +55,8 @@ def _contrast(text):
 
 
 def _render(a) -> int:
-    from ..io_hdf5 import FORMAT, read_run
-    from ..io_packing import load_packing
+    from ..io.hdf5 import FORMAT, read_run
+    from ..io.packing_file import load_packing
     from .render import render_packing, render_run_frame
 
     v = check_voxel_um(a.voxel_um, "--voxel-um")
@@ -160,7 +160,7 @@ def read_tracks(path):
 
 
 def _analyse(a) -> int:
-    from ..io_hdf5 import FORMAT
+    from ..io.hdf5 import FORMAT
     from .meanfield import analyse, plot_trajectories, tracks_from_run
 
     src = Path(a.source)
@@ -192,7 +192,7 @@ def _analyse(a) -> int:
 
 
 def main(argv) -> int:
-    """Entry point of ``jaxsinter tomo``; returns the exit status (InputError propagates to jaxsinter.cli)."""
+    """Entry point of ``jaxsinter tomo``; returns the exit status (InputError propagates to jaxsinter.cli.main)."""
     ap = _Parser(prog="jaxsinter tomo", description="tomography: render, segment, track, analyse")
     sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
     p = sub.add_parser("render", help="synthetic tomogram of a packing or of a run-file frame")

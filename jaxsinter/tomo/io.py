@@ -4,7 +4,7 @@ A volume is a 3-D array indexed ``[z, y, x]`` with the origin at the corner of v
 A particle table is written as three files that share a stem:
 
 - ``STEM.csv``: header ``x,y,z,r`` (centres and radii in µm), exactly what
-  :func:`jaxsinter.packing.read_particle_csv` reads;
+  :func:`jaxsinter.packing.generate.read_particle_csv` reads;
 - ``STEM.extra.csv``: the other per-particle columns, one row per row of ``STEM.csv``
   (same order), header from the column names;
 - ``STEM.json``: scalars of the scan (voxel size, threshold, grey levels, densities ...).

@@ -150,8 +150,8 @@ class RunTracks:
 
 
 def tracks_from_run(run) -> RunTracks:
-    """:class:`RunTracks` of a run file (path or :class:`jaxsinter.io_hdf5.RunData`)."""
-    from ..io_hdf5 import read_run
+    """:class:`RunTracks` of a run file (path or :class:`jaxsinter.io.hdf5.RunData`)."""
+    from ..io.hdf5 import read_run
 
     data = read_run(run) if not hasattr(run, "positions_m") else run
     F = data.positions_m.shape[0]

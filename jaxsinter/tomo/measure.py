@@ -1,5 +1,5 @@
 """Images -> DEM: density and size distribution measured on a segmentation, and the electrode
-discontinuity of a 3-D image of a Ni layer (the same definition as jaxsinter.discontinuity).
+discontinuity of a 3-D image of a Ni layer (the same definition as jaxsinter.mlcc.discontinuity).
 
 Density: the mean normalised grey level of the stack (``Segmentation.meta["solid_fraction"]``),
 i.e. the solid volume fraction with partial-volume voxels counted by their grey level, not by a
@@ -14,16 +14,16 @@ touch the border. Dropping border particles biases the sample towards small size
 particle is more likely to touch a face); each kept particle is weighted by the Miles-Lantuejoul
 factor 1 / prod_k (F_k - 2 r) -- the inverse of the volume where its centre could lie without
 touching a face of the field of view F -- which makes the weighted sample an unbiased number
-distribution. The result is a :class:`jaxsinter.size_distribution.SizeDistribution` (radius, by
+distribution. The result is a :class:`jaxsinter.core.size_distribution.SizeDistribution` (radius, by
 number: the empirical distribution, uniform between neighbouring sizes) for the packing generator.
 """
 from __future__ import annotations
 
 import numpy as np
 
-from ..discontinuity import discontinuity_of_raster
+from ..mlcc.discontinuity import discontinuity_of_raster
 from ..errors import InputError
-from ..size_distribution import SizeDistribution
+from ..core.size_distribution import SizeDistribution
 from .io import check_volume, check_voxel_um, read_particle_table
 
 
@@ -86,7 +86,7 @@ def image_discontinuity(volume, voxel_um: float, *, threshold: float | None = No
     """Electrode discontinuity of a 3-D image (z, y, x) of a Ni layer: 1 - coverage of the xy-plane by
     the projection along z of the Ni voxels (grey level above ``threshold``; default Otsu, give one
     between the BaTiO3 and Ni levels when both are bright), with the hole areas from a 2-D labelling
-    of the uncovered pixels (:func:`jaxsinter.discontinuity.discontinuity_of_raster`; ``periodic``
+    of the uncovered pixels (:func:`jaxsinter.mlcc.discontinuity.discontinuity_of_raster`; ``periodic``
     merges holes across the edges of an image of a periodic cell). ``z_range`` = (k0, k1) voxel
     slices of the layer (default all). Returns a DiscontinuityResult (areas in m^2)."""
     vol = check_volume(volume)

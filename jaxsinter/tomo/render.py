@@ -25,7 +25,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import InputError
-from ..particles import Packing
+from ..core.particles import Packing
 from .io import check_voxel_um
 
 
@@ -160,10 +160,10 @@ def render_packing(packing: Packing, voxel_um: float, *, shape=None, origin_um=(
 
 
 def render_run_frame(run, frame: int, voxel_um: float, **kw) -> np.ndarray:
-    """Tomogram of frame ``frame`` of a run file (path or :class:`jaxsinter.io_hdf5.RunData`);
+    """Tomogram of frame ``frame`` of a run file (path or :class:`jaxsinter.io.hdf5.RunData`);
     keyword arguments as :func:`render_packing` (the window is fixed in space across frames when
     ``shape`` is given)."""
-    from ..io_hdf5 import read_run
+    from ..io.hdf5 import read_run
 
     data = read_run(run) if not hasattr(run, "positions_m") else run
     F = data.positions_m.shape[0]

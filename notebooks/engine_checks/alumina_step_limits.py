@@ -11,11 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from jaxsinter import params as P
-from jaxsinter.engine import LIMIT_KINDS, StepOptions
-from jaxsinter.io_packing import load_packing
-from jaxsinter.schedule import isothermal
-from jaxsinter.simulate import CellControl, StopCondition, simulate
+from jaxsinter.core import params as P
+from jaxsinter.core.engine import LIMIT_KINDS, StepOptions
+from jaxsinter.io.packing_file import load_packing
+from jaxsinter.core.schedule import isothermal
+from jaxsinter.run.simulate import CellControl, StopCondition, simulate
 
 bending, max_steps = sys.argv[1] == "1", int(sys.argv[2])
 pk = load_packing(Path(__file__).resolve().parents[2] / "tests" / "data" / "alumina_lognormal_n120.h5")

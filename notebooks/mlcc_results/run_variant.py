@@ -6,8 +6,8 @@
 Writes DIR/s{seed}_r{rate}_{cell}_a{additive}.json (explicit additive particles, "particles",
 the default here for the runs made before the sub-grid model) or ..._n{additive}.json (sub-grid
 additive at the Ni-Ni necks, "neck": the film is the one without additive, Ni-Ni Delta_b times
-jaxsinter.mlcc.neck_additive_factor) (green and final discontinuity, holes, film
-slab densities, steps, wall time) and the final packing (.h5). Model: jaxsinter.mlcc defaults;
+jaxsinter.mlcc.model.neck_additive_factor) (green and final discontinuity, holes, film
+slab densities, steps, wall time) and the final packing (.h5). Model: jaxsinter.mlcc.model defaults;
 max_delta_fraction 0.1 (the 50 K/min seed-0 run gives 2.633 % at 0.1 and 2.63 % at 0.05).
 N_TARGET trims the film to that many particles (outermost first), as `jaxsinter sweep` does to
 equalise seeds (226 = seed 0's count).
@@ -21,11 +21,11 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from jaxsinter import mlcc  # noqa: E402
-from jaxsinter.discontinuity import DiscontinuityTracker, discontinuity  # noqa: E402
-from jaxsinter.engine import StepOptions  # noqa: E402
-from jaxsinter.io_packing import save_packing  # noqa: E402
-from jaxsinter.simulate import StopCondition, simulate_batch  # noqa: E402
+from jaxsinter.mlcc.model import model as mlcc  # noqa: E402
+from jaxsinter.mlcc.discontinuity import DiscontinuityTracker, discontinuity  # noqa: E402
+from jaxsinter.core.engine import StepOptions  # noqa: E402
+from jaxsinter.io.packing_file import save_packing  # noqa: E402
+from jaxsinter.run.simulate import StopCondition, simulate_batch  # noqa: E402
 from summarise import run_tag  # noqa: E402  (this folder)
 
 ap = argparse.ArgumentParser()

@@ -78,8 +78,8 @@ def film_uncovered(run, folder=HERE):
     path = os.path.join(folder, run_tag(run) + ".h5")
     if not os.path.exists(path):
         return None
-    from jaxsinter.discontinuity import discontinuity_from_arrays
-    from jaxsinter.io_packing import load_packing
+    from jaxsinter.mlcc.discontinuity import discontinuity_from_arrays
+    from jaxsinter.io.packing_file import load_packing
 
     pk = load_packing(path)
     pix = 0.125 * float(pk.radii_m[pk.materials == 0].min())

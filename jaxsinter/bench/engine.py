@@ -1,0 +1,137 @@
+"""Engine benchmark (``python -m jaxsinter.bench engine``).
+
+(a) wall time, cold (with compilation) and warm (same process), for the dp3D 400-particle copper
+    packing from 0.6365 to 0.90 at 1100 C (no rotations, as in its dp3D input);
+(b) cost per particle-step (ns) and per 0.01 of densification for N = 400, 3 200 and 25 600
+    (the dp3D packing tiled 1x, 2x2x2 and 4x4x4: the same local structure at every size);
+(c) one contact-force evaluation and one CG matrix-vector product against a plain jax-md
+    soft-sphere force evaluation on an OrderedSparse neighbour list at the same N, as ratios;
+(d) peak resident memory (VmHWM) of the process.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..core import params as P
+from ..core import rate_problem as rp
+from ..core.engine import StepOptions
+from ..core.particles import Packing
+from ..core.schedule import isothermal
+from ..run.simulate import CellControl, StopCondition, _DISPLACEMENT, _Neighbours, simulate
+
+T_1100C = 1373.15
+DP3D = Path(__file__).resolve().parents[2] / "data_reference" / "dp3d_cu400" / "p400p6365R6p75"  # in the checkout
+
+
+def peak_rss_mb() -> float:
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM"):
+            return float(line.split()[1]) / 1024
+    return float("nan")
+
+
+def tile(pk: Packing, k: int) -> Packing:
+    """The periodic packing repeated k x k x k times (a valid periodic packing of k^3 N particles)."""
+    L = pk.cell_m
+    shifts = np.array([[a, b, c] for a in range(k) for b in range(k) for c in range(k)], float)
+    pos = np.concatenate([pk.positions_m + L @ s for s in shifts])
+    return Packing(pos, np.tile(pk.radii_m, k**3), L * k, np.tile(pk.materials, k**3), pk.material_names)
+
+
+def _time(f, *args, repeat=20):
+    jax.block_until_ready(f(*args))
+    t = time.perf_counter()
+    for _ in range(repeat):
+        out = f(*args)
+    jax.block_until_ready(out)
+    return (time.perf_counter() - t) / repeat
+
+
+def kernel_ratios(pk: Packing, dtype=jnp.float32) -> dict:
+    """(c): contact-force evaluation and CG matvec vs jax-md soft-sphere forces, same list, same N."""
+    from jax_md import energy, partition, space
+
+    N = pk.n
+    s = jnp.asarray(pk.fractional_positions(), dtype)
+    H = jnp.asarray(pk.cell_m, dtype)
+    R = jnp.asarray(pk.radii_m, dtype)
+    rc = jnp.asarray(2 * pk.radii_m.max(), dtype)
+    nbr = _Neighbours(_DISPLACEMENT, pk.cell_m, float(rc), 0.3 * float(pk.radii_m.mean()), 1.25, dtype)
+    nb = nbr.allocate(s, H, pk.radii_m)
+    idx = nb.idx
+    coeff = lambda a, b: (1.72 + 0 * a, 2.548 + 0 * a, 0.01 + 0 * a, 1.0 + 0 * a)
+    mats = jnp.zeros(N, jnp.int32)
+
+    def contact_forces(s):
+        c = rp.build_contacts(s, H, R, idx, mats, coeff)
+        return rp.contact_velocity_transpose(c.f_s * c.n, c, N, 1.0, False).w
+
+    c = rp.build_contacts(s, H, R, idx, mats, coeff)
+    eps = rp.regularisation(c, N, 1e-9)
+    mv = rp.make_matvec(c, N, jnp.asarray(1.0, dtype), eps, jnp.ones(6, dtype), False)
+    u = rp.Unknowns(jnp.ones((3, N), dtype), jnp.zeros((3, 0), dtype), jnp.zeros(6, dtype))
+    disp, _ = space.periodic_general(H, fractional_coordinates=True)
+    fns = partition.neighbor_list(disp, H, rc, jnp.asarray(0.3 * float(pk.radii_m.mean()), dtype),
+                                  fractional_coordinates=True, format=partition.OrderedSparse,
+                                  capacity_multiplier=1.25)
+    nb_md = fns.allocate(s)
+    energy_fn = energy.soft_sphere_neighbor_list(disp, H, sigma=jnp.asarray(2 * float(R.mean()), dtype),
+                                                 fractional_coordinates=True, format=partition.OrderedSparse)[1]
+    jaxmd_force = jax.jit(jax.grad(lambda s, nb: energy_fn(s, nb)))
+    t_md = _time(jaxmd_force, s, nb_md)
+    t_cf = _time(jax.jit(contact_forces), s)
+    t_mv = _time(jax.jit(mv), u)
+    return {"N": N, "dtype": jnp.dtype(dtype).name, "pairs_listed": int(idx.shape[1]),
+            "jaxmd_soft_sphere_force_ns_per_particle": t_md / N * 1e9,
+            "contact_force_ns_per_particle": t_cf / N * 1e9,
+            "cg_matvec_ns_per_particle": t_mv / N * 1e9,
+            "contact_force_over_jaxmd": t_cf / t_md, "cg_matvec_over_jaxmd": t_mv / t_md}
+
+
+def run(quick: bool = False) -> dict:
+    from ..io.dp3d import read_coordinates
+
+    pk = read_coordinates(DP3D)
+    pr = P.params_from_materials([P.COPPER], T_ref_K=T_1100C, eta=0.01)
+    opts = StepOptions(rotations=False)
+    out = {"options": {k: (str(v) if isinstance(v, float) and not np.isfinite(v) else v)
+                       for k, v in opts._asdict().items()}}
+    # (a)
+    runs = []
+    for label in ("cold", "warm"):
+        t = time.perf_counter()
+        res = simulate(pk, pr, isothermal(T_1100C, 1e5), CellControl.free(), StopCondition(density=0.90), opts)
+        wall = time.perf_counter() - t
+        o = res.observables
+        runs.append({"run": label, "wall_s": wall, "steps": res.n_steps, "rebuilds": res.n_rebuilds,
+                     "mean_cg_iterations": float(o["cg_iterations"][:-1].mean()),
+                     "time_to_0.90_s": float(np.interp(0.90, o["relative_density"], o["time_s"]))})
+    out["dp3d_400_to_0.90"] = runs
+    # (b)
+    sizes = (1, 2) if quick else (1, 2, 4)
+    per = []
+    for k in sizes:
+        big = tile(pk, k)
+        steps = 100 if k < 4 else 40
+        opts_b = StepOptions(rotations=False, chunk_steps=steps)
+        stop = StopCondition(density=0.99, max_steps=steps)
+        simulate(big, pr, isothermal(T_1100C, 1e5), CellControl.free(), stop, opts_b)  # compile
+        t = time.perf_counter()
+        res = simulate(big, pr, isothermal(T_1100C, 1e5), CellControl.free(), stop, opts_b)
+        wall = time.perf_counter() - t
+        drho = float(res.observables["relative_density"][-1] - res.observables["relative_density"][0])
+        per.append({"N": big.n, "steps": res.n_steps, "wall_s": wall,
+                    "ns_per_particle_step": wall / (res.n_steps * big.n) * 1e9,
+                    "s_per_0.01_densification": wall / (drho / 0.01) if drho > 0 else None,
+                    "mean_cg_iterations": float(res.observables["cg_iterations"][:-1].mean())})
+    out["cost_per_particle_step"] = per
+    # (c)
+    out["kernels"] = [kernel_ratios(tile(pk, k), jnp.float32) for k in sizes] + \
+                     [kernel_ratios(pk, jnp.float64)]
+    out["peak_rss_MB"] = peak_rss_mb()
+    return out

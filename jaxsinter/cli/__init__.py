@@ -1,0 +1,1 @@
+"""Command lines (``jaxsinter simulate|plot|pack|sweep|sweep-plot|tomo``)."""

@@ -1,0 +1,358 @@
+"""One inertia-free sintering step and compiled chunks of steps (pure functions).
+
+Time integration (docs/physics.md §2.3): at each step the rate problem of
+:mod:`jaxsinter.core.rate_problem` is solved for the velocities per unit reduced time
+Theta = int Delta_b^(00)(T(t)) dt (pair (0, 0) of the materials is the reference
+mechanism), then explicit Euler advances positions and cell by d Theta. The step is the
+largest that satisfies all of
+
+* geometry: every contact's indentation, and every approaching non-contact's gap, changes by
+  at most ``max_delta_fraction * max(|delta|, delta_floor_fraction * R*)`` (a receding
+  non-contact cannot form a contact within an explicit step, so it sets no limit), and no particle moves
+  (non-affinely) more than a tenth of the neighbour-list skin;
+* Arrhenius: ln Delta_ref changes by at most ``max_dln_delta`` (Simpson quadrature of
+  d Theta stays exact to ~1e-6) and ln(Delta_c / Delta_ref) of any other material pair
+  by at most ``max_dln_ratio`` (the only place where heating rate enters geometry);
+* the next schedule breakpoint (landed on exactly), the end time, ``dt_max_s``.
+
+With one Arrhenius mechanism every velocity is Delta_b(T) times a function of the
+configuration, so the path in Theta does not depend on the schedule (Master Sintering
+Curve), and this scheme keeps that property exactly: the schedule only maps Theta to t.
+
+Contact rules (memoryless, geometric): a listed pair is a contact while delta > 0;
+its neck follows a^2 = 4 R* delta with the current delta, which includes the initial
+overlap of the packing; a neck pulled apart shrinks with delta and the contact opens at
+delta <= 0 (de-sintering, counted as "opened"); a pair that comes to delta > 0 forms a new
+contact. Rotations enter as unknown spins (on by default); orientations carry no state.
+
+Neck moments (``StepOptions.neck_bending``, on by default; :mod:`jaxsinter.core.contact`) resist
+rolling and twisting at each neck. Without them a particle hanging on one small neck rolls
+against the regularising drag alone, and the explicit step is held by the pairs that its
+motion drives (measured on a sub-micron alumina powder, N = 120: Theta per step 100x shorter,
+238 instead of 62 CG iterations per step, density 0.587 -> 0.589 in 600 steps). Each step
+records what set it (``limit_kind``, see :func:`step_limit`), so the host can report it and
+stop a stalled run (:mod:`jaxsinter.run.health`).
+"""
+from __future__ import annotations
+
+import functools
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+
+from . import contact
+from . import rate_problem as rp
+from .params import R_GAS, SinterParams
+
+
+class StepOptions(NamedTuple):
+    """Static numerical options (hashable; a change recompiles)."""
+
+    rotations: bool = True
+    neck_bending: bool = True  # neck bending / twisting moments (contact.py); act only with rotations
+    max_delta_fraction: float = 0.05
+    delta_floor_fraction: float = 0.01
+    cg_tol: float = 1e-6
+    cg_maxiter: int = 2000
+    cg_fixed_iterations: int = 0  # > 0: exactly this many CG iterations per step (batch-deterministic)
+    regularisation: float = 1e-9
+    max_dln_delta: float = 0.25
+    max_dln_ratio: float = 0.05
+    dt_max_s: float = float("inf")
+    chunk_steps: int = 200
+
+
+class RunData(NamedTuple):
+    """Per-run arrays that are not differentiated (SI units).
+
+    radii (N,) m; materials (N,) int; sched_t (K,) s, sched_T (K,) K; t_end s; rho_stop (1);
+    free_mask (6,) 1 = stress-controlled component, 0 = prescribed strain rate;
+    sigma_ext (6,) Pa tension positive; strain_rate (Ks,6) 1/s for prescribed components at
+    times strain_rate_t (Ks,) s, linear in between and constant beyond;
+    H0 (3,3) m initial cell; r_contact, skin (m) neighbour-list cutoff and skin;
+    opened_outside: ever-touching pairs that are no longer in the list (host count).
+    """
+
+    radii: jnp.ndarray
+    materials: jnp.ndarray
+    sched_t: jnp.ndarray
+    sched_T: jnp.ndarray
+    t_end: jnp.ndarray
+    rho_stop: jnp.ndarray
+    free_mask: jnp.ndarray
+    sigma_ext: jnp.ndarray
+    strain_rate: jnp.ndarray
+    strain_rate_t: jnp.ndarray
+    H0: jnp.ndarray
+    r_contact: jnp.ndarray
+    skin: jnp.ndarray
+    opened_outside: jnp.ndarray
+
+
+class State(NamedTuple):
+    """Differentiable state: fractional positions s (N,3), cell H (3,3) m, time t (s), Theta (m^6/J)."""
+
+    s: jnp.ndarray
+    H: jnp.ndarray
+    t: jnp.ndarray
+    theta: jnp.ndarray
+
+
+class Aux(NamedTuple):
+    """Non-differentiable state: warm start, contact memory, neighbour reference, flags."""
+
+    u: rp.Unknowns
+    ever: jnp.ndarray
+    s_ref: jnp.ndarray
+    H_ref: jnp.ndarray
+    done: jnp.ndarray
+    frozen: jnp.ndarray
+    steps: jnp.ndarray
+
+
+def log_delta(T, params: SinterParams):
+    """(M,M) ln Delta_b(T) of every material pair (ln m^6 J^-1 s^-1)."""
+    p = params.pair
+    return p.log_delta_ref + jnp.log(params.T_ref / T) - p.Q_b / R_GAS * (1.0 / T - 1.0 / params.T_ref)
+
+
+def schedule_segment(t, sched_t, sched_T):
+    """(T, dT/dt, next breakpoint time) at time t for a piecewise-linear schedule."""
+    K = sched_t.shape[0]
+    k = jnp.clip(jnp.searchsorted(sched_t, t, side="right") - 1, 0, K - 2)
+    t0, t1 = sched_t[k], sched_t[k + 1]
+    T0, T1 = sched_T[k], sched_T[k + 1]
+    slope = jnp.where(t1 > t0, (T1 - T0) / jnp.where(t1 > t0, t1 - t0, 1.0), 0.0)  # padded copies: 0
+    beyond = t >= sched_t[-1]
+    slope = jnp.where(beyond, 0.0, slope)
+    T = jnp.where(beyond, sched_T[-1], T0 + slope * (t - t0))
+    t_next = jnp.where(beyond, jnp.inf, jnp.where(t1 > t, t1, jnp.inf))
+    return T, slope, t_next
+
+
+def relative_density(H, radii):
+    """Sum (4/3) pi R^3 / |det H|."""
+    return jnp.sum(4.0 / 3.0 * jnp.pi * radii**3) / jnp.abs(jnp.linalg.det(H))
+
+
+def upper_triangular_rate(D):
+    """L = D + W with W antisymmetric such that L is upper triangular (keeps H upper triangular)."""
+    return jnp.triu(D) + jnp.triu(D, 1)
+
+
+def skin_exhausted(s, H, s_ref, H_ref, r_contact, skin):
+    """True when a pair outside the list could have come within the contact cutoff.
+
+    Pair vectors change by at most 2 max_i |H ds_i| + ||F - I|| |l| with F = H H_ref^-1; a
+    pair listed out at |l_ref| > r_c + skin stays beyond r_c while
+    (r_c + 2 m) / (1 - ||F - I||) <= r_c + skin.
+    """
+    ds = s - s_ref
+    ds = ds - jnp.round(ds)
+    m = jnp.max(jnp.linalg.norm(ds @ H.T, axis=-1))
+    F = H @ jnp.linalg.inv(H_ref)
+    phi = jnp.linalg.norm(F - jnp.eye(3, dtype=H.dtype))
+    return (phi >= 1.0) | ((r_contact + 2.0 * m) / (1.0 - phi) > r_contact + skin * 0.98)
+
+
+def make_step(opts: StepOptions):
+    """Build the pure step function ``step((state, aux), params, data, idx) -> ((state, aux), record)``."""
+
+    def step(state: State, aux: Aux, params: SinterParams, data: RunData, idx):
+        N = state.s.shape[0]
+        dtype = state.s.dtype
+        T, slope, t_next = schedule_segment(state.t, data.sched_t, data.sched_T)
+        lnD = log_delta(T, params)  # (M, M)
+        ln_ref = lnD[0, 0]
+        D_ref = jnp.exp(ln_ref)
+        rho = relative_density(state.H, data.radii)
+        volume = jnp.abs(jnp.linalg.det(state.H))
+        frozen = aux.frozen | skin_exhausted(state.s, state.H, aux.s_ref, aux.H_ref, data.r_contact, data.skin)
+        done = aux.done | (rho >= data.rho_stop) | (state.t >= data.t_end)
+        idle = done | frozen
+
+        ratio = jnp.exp(lnD - ln_ref)
+        pp = params.pair
+
+        def pair_coeff(mi, mj):
+            return pp.gamma_s[mi, mj], pp.psi[mi, mj], pp.eta[mi, mj], ratio[mi, mj]
+
+        c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff,
+                              opts.rotations and opts.neck_bending)
+        L_ref = jnp.cbrt(volume)
+        n_active = jnp.sum(c.active)
+        eps = rp.regularisation(c, N, opts.regularisation)
+        ones = jnp.ones(6, dtype)
+        b = rp.rhs(c, N, L_ref, volume, data.sigma_ext, data.free_mask, opts.rotations)
+        # prescribed strain-rate components, per unit Theta
+        rate_now = jax.vmap(lambda col: jnp.interp(state.t, data.strain_rate_t, col), in_axes=1)(data.strain_rate)
+        e_fixed = rate_now * (1.0 - data.free_mask) * L_ref / D_ref
+        u_fixed = rp.Unknowns(jnp.zeros((3, N), dtype), jnp.zeros((3, N if opts.rotations else 0), dtype), e_fixed)
+        full = rp.make_matvec(c, N, L_ref, eps, ones, opts.rotations)
+        k_fixed = full(u_fixed)
+        b = rp.Unknowns(b.w - k_fixed.w, b.spin - k_fixed.spin, (b.e - k_fixed.e) * data.free_mask)
+        u_free, info = rp.solve_rates(c, b, aux.u, N, L_ref, eps, data.free_mask, opts.rotations,
+                                      opts.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations)
+        u = rp.Unknowns(u_free.w, u_free.spin, u_free.e * data.free_mask + e_fixed)
+
+        # step length from geometry, in Theta
+        g = rp.contact_velocity(u, c, L_ref, opts.rotations)
+        ddelta = -jnp.sum(g * c.n, axis=0)
+        allowed = opts.max_delta_fraction * jnp.maximum(jnp.abs(c.delta), opts.delta_floor_fraction * c.R_star)
+        rate = jnp.where(c.valid & (c.active | (ddelta > 0)), jnp.abs(ddelta), 0.0)
+        safe_rate = jnp.where(rate > 0, rate, 1.0)
+        pair_limits = jnp.where(rate > 0, allowed / safe_rate, jnp.inf)
+        k_pair = jnp.argmin(pair_limits)
+        dtheta_pair = pair_limits[k_pair]
+        # no particle moves (non-affinely) more than a tenth of the neighbour-list skin per step
+        speeds_sq = jnp.sum(u.w**2, axis=0)
+        k_fast = jnp.argmax(speeds_sq)
+        speed_sq = speeds_sq[k_fast]
+        speed = jnp.sqrt(jnp.where(speed_sq > 0, speed_sq, 1.0)) * (speed_sq > 0)
+        dtheta_skin = jnp.where(speed > 0, 0.1 * data.skin / jnp.where(speed > 0, speed, 1.0), jnp.inf)
+        dtheta_geo = jnp.minimum(dtheta_pair, dtheta_skin)
+        dt_geo = jnp.where(jnp.isfinite(dtheta_geo), dtheta_geo / D_ref, jnp.inf)
+        # Arrhenius limits
+        dlnD_dT = jnp.abs(pp.Q_b[0, 0] / (R_GAS * T**2) - 1.0 / T)
+        dln_ratio_dT = jnp.max(jnp.abs(pp.Q_b - pp.Q_b[0, 0])) / (R_GAS * T**2)
+        aslope = jnp.abs(slope)
+        dt_T1 = jnp.where(aslope * dlnD_dT > 0, opts.max_dln_delta / jnp.where(aslope * dlnD_dT > 0, aslope * dlnD_dT, 1.0), jnp.inf)
+        dt_T2 = jnp.where(aslope * dln_ratio_dT > 0,
+                          opts.max_dln_ratio / jnp.where(aslope * dln_ratio_dT > 0, aslope * dln_ratio_dT, 1.0), jnp.inf)
+        later = data.strain_rate_t > state.t
+        t_next_rate = jnp.min(jnp.where(later, data.strain_rate_t, jnp.inf))
+        t_next = jnp.minimum(t_next, t_next_rate)
+        dt_break = t_next - state.t
+        dt_stop = data.t_end - state.t
+        # Simpson quadrature of Delta_ref over a step of length tau (T linear within it)
+        def D_at(tau):
+            return jnp.exp(log_delta(T + slope * tau, params)[0, 0])
+
+        def simpson(tau):
+            return tau / 6.0 * (D_at(0.0) + 4.0 * D_at(0.5 * tau) + D_at(tau))
+
+        # the geometric step is a step in Theta; its duration solves simpson(dt) = dtheta_geo
+        # (two fixed-point corrections of dt = dtheta / Delta_ref(T); ln Delta changes < 0.25)
+        finite = jnp.isfinite(dt_geo)
+        dg, dth = jnp.where(finite, dt_geo, 1.0), jnp.where(finite, dtheta_geo, 1.0)
+        dg = dg * dth / simpson(dg)
+        dg = dg * dth / simpson(dg)
+        dt_geo = jnp.where(finite, dg, jnp.inf)
+        limits = jnp.stack([dt_geo, dt_T1, dt_T2, dt_break, dt_stop, jnp.asarray(opts.dt_max_s, dtype)])
+        dt = jnp.min(limits)
+        dt = jnp.where(idle, 0.0, dt)
+        limit = step_limit(jnp.argmin(limits), dtheta_pair <= dtheta_skin, c, k_pair, k_fast, ddelta, pair_coeff,
+                           data.materials, opts.delta_floor_fraction)
+        geometric = dt == dt_geo
+        # geometric steps advance Theta by exactly dtheta_geo, which does not depend on the
+        # Arrhenius parameters of a single mechanism (so their tangents carry no round-off)
+        dtheta = jnp.where(geometric, dtheta_geo, simpson(dt))
+        dtheta = jnp.where(idle, 0.0, dtheta)
+
+        Hinv = jnp.linalg.inv(state.H)
+        s_new = jnp.mod(state.s + dtheta * (Hinv @ u.w).T, 1.0)
+        Lrate = upper_triangular_rate(rp.sym_from_voigt(u.e) / L_ref)
+        H_new = state.H + dtheta * (Lrate @ state.H)
+        t_new = jnp.where(dt == dt_break, t_next, state.t + dt)
+        t_new = jnp.where(dt == dt_stop, data.t_end, t_new)
+        t_new = jnp.where(idle, state.t, t_new)
+        new_state = State(s_new, H_new, t_new, state.theta + dtheta)
+
+        ever = jnp.where(idle, aux.ever, aux.ever | c.active)
+        new_aux = Aux(u, ever, aux.s_ref, aux.H_ref, done, frozen, aux.steps + jnp.where(idle, 0, 1))
+
+        # observables at the start of the step (state before the update)
+        sigma = rp.cell_stress(c, g, volume)
+        # u^T K u from the contact velocities already at hand (no extra scatter), in W
+        eps_p, eps_cell = eps
+        spin_sq = jnp.sum(eps_p * u.spin**2) if opts.rotations else 0.0
+        if c.has_moments:
+            omega = rp.relative_rotation(u.spin, c)
+            spin_sq = spin_sq + jnp.sum(omega * rp.neck_moment(omega, c))
+        dissipation = (jnp.sum(g * rp.apply_damping(g, c)) + jnp.sum(eps_p * u.w**2) + spin_sq
+                       + eps_cell * jnp.sum((u.e * data.free_mask) ** 2)) * D_ref
+        power = (jnp.sum(-c.f_s * ddelta) + volume * jnp.sum(data.sigma_ext * sym_weights(dtype) * u.e / L_ref)) * D_ref
+        lengths = jnp.linalg.norm(state.H, axis=0)
+        lengths0 = jnp.linalg.norm(data.H0, axis=0)
+        a = contact.neck_radius(c.a_sq, c.active)
+        rmin = jnp.minimum(c.R_i, c.R_j)
+        neck = jnp.sum(jnp.where(c.active, a / jnp.where(c.active, rmin, 1.0), 0.0)) / jnp.maximum(n_active, 1)
+        n_opened = data.opened_outside + jnp.sum(aux.ever & c.valid & ~c.active)
+        record = dict(
+            valid=~idle,
+            time_s=state.t,
+            temperature_K=T,
+            theta=state.theta,
+            relative_density=rho,
+            strain=jnp.log(lengths / lengths0),
+            stress_Pa=sigma,
+            coordination=2.0 * n_active / N,
+            neck_ratio=neck,
+            n_contacts=n_active,
+            n_opened=n_opened,
+            dissipation_W=dissipation,
+            sintering_power_W=power,
+            cg_iterations=info.iterations,
+            cg_residual=info.residual,
+            dt_s=dt,
+            **limit,
+        )
+        return new_state, new_aux, record
+
+    return step
+
+
+# What sets a step (record ``limit_kind``): codes and names, in the order of the step's limits.
+LIMIT_KINDS = ("neck", "gap", "displacement", "arrhenius", "arrhenius_ratio", "breakpoint", "end", "dt_max")
+
+
+def step_limit(which, by_pair, c: rp.Contacts, k_pair, k_fast, ddelta, pair_coeff, materials, floor_fraction):
+    """Record of what set the step: ``limit_kind`` (index into LIMIT_KINDS), ``limit_pair`` (index in
+    the pair list, -1 unless a neck or gap), ``limit_particle`` (the fastest particle for a
+    displacement limit, else -1) and ``limit_excess``: how many times faster the limiting pair's
+    indentation changes than a free pair of the same radii and neck would grow (docs/physics.md
+    section 5 rate, neck at least ``floor_fraction`` R*); ~1 when a growing neck sets the step,
+    >> 1 when the pair is driven by its neighbours' motion (chatter, rolling, approach).
+    """
+    kind = jnp.where(which == 0, jnp.where(by_pair, jnp.where(c.active[k_pair], 0, 1), 2), which + 2)
+    R_star = c.R_star[k_pair]
+    gamma_s, psi, _, ratio = pair_coeff(materials[c.i[k_pair]], materials[c.j[k_pair]])
+    a_sq = contact.neck_radius_sq(R_star, jnp.maximum(c.delta[k_pair], floor_fraction * R_star))
+    free_rate = -contact.sintering_force(jnp.sqrt(a_sq), R_star, gamma_s, psi) / contact.normal_viscosity(a_sq, ratio)
+    pair_set = kind <= 1
+    return dict(limit_kind=kind,
+                limit_pair=jnp.where(pair_set, k_pair, -1),
+                limit_particle=jnp.where(kind == 2, k_fast, -1),
+                limit_excess=jnp.where(pair_set, jnp.abs(ddelta[k_pair]) / free_rate, jnp.nan))
+
+
+def sym_weights(dtype):
+    return jnp.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0], dtype)
+
+
+def make_chunk(opts: StepOptions):
+    """``chunk(state, aux, params, data, idx) -> (state, aux, records)``: ``opts.chunk_steps`` steps in one lax.scan."""
+    step = make_step(opts)
+
+    def chunk(state, aux, params, data, idx):
+        # checkpointed steps: reverse mode stores the carry of each step, not its intermediates
+        # (the contact arrays and CG vectors), and recomputes one step at a time on the way back
+        @functools.partial(jax.checkpoint, prevent_cse=False)
+        def body(carry, _):
+            st, ax = carry
+            st, ax, rec = step(st, ax, params, data, idx)
+            return (st, ax), rec
+
+        (state, aux), records = lax.scan(body, (state, aux), None, length=opts.chunk_steps)
+        return state, aux, records
+
+    return chunk
+
+
+def initial_aux(state: State, n_pairs: int, dtype, rotations: bool = True) -> Aux:
+    N = state.s.shape[0]
+    z = jnp.zeros((3, N), dtype)
+    return Aux(rp.Unknowns(z, jnp.zeros((3, N if rotations else 0), dtype), jnp.zeros(6, dtype)), jnp.zeros(n_pairs, bool), state.s, state.H,
+               jnp.array(False), jnp.array(False), jnp.array(0))

@@ -1,0 +1,485 @@
+"""The inertia-free rate problem of a sintering packing (docs/physics.md §2.2).
+
+Every contact force is linear in the relative velocities, so at each instant the particle
+velocities w_i (fluctuations about the affine field), the scaled spins W_i = R_i omega_i and
+the symmetric cell strain rate D minimise the convex quadratic
+
+    Phi(u) = 1/2 sum_c [c_n (g_c . n_c)^2 + c_t |g_c - (g_c . n_c) n_c|^2]
+             - sum_c N_s,c n_c . g_c  - V sigma_ext : D
+             + 1/2 sum_c [c_r |Omega_c - (Omega_c . n_c) n_c|^2 + c_w (Omega_c . n_c)^2]
+             + 1/2 sum_i eps_i (|w_i|^2 + |W_i|^2) + 1/2 eps_cell |e|^2
+
+with g_c = D l_c + w_j - w_i + [n_c]x (W_i + W_j) the relative velocity of j with respect
+to i at the contact (l_c = x_j - x_i through periodic images, n_c = l_c / |l_c|), and
+delta_dot_c = -g_c . n_c. The neck-moment terms (c_r bending, c_w twisting, of the relative
+rotation rate Omega_c = W_j / R_j - W_i / R_i; :mod:`jaxsinter.core.contact`) are present only when
+the contacts carry them (``build_contacts(..., bending=True)``); without them rolling of a
+particle on its neighbour dissipates nothing, and its resistance is eps alone. Stationarity of Phi in w is force balance on each particle, in W
+moment balance, in the free components of D zero (or prescribed) cell stress. The
+minimiser solves one sparse symmetric positive-definite system K u = b, solved here by
+block-Jacobi preconditioned conjugate gradients with a warm start, wrapped in
+``lax.custom_linear_solve`` so that forward and reverse derivatives use the implicit
+function theorem instead of differentiating the iterations.
+
+Units: unknowns are velocities (the strain-rate block is stored as D * L_ref, L_ref the
+cell length), so every residual row is a force. Coefficients may be given per unit of
+reduced time Theta (Delta_b replaced by Delta_b / Delta_ref); velocities are then dx/dTheta.
+"""
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax import lax
+from jax.flatten_util import ravel_pytree
+
+from jax_md import space
+
+from . import contact
+
+# Voigt order of the 6 strain-rate / stress components.
+VOIGT = ("xx", "yy", "zz", "yz", "xz", "xy")
+_VOIGT_IJ = ((0, 0), (1, 1), (2, 2), (1, 2), (0, 2), (0, 1))
+
+
+class Unknowns(NamedTuple):
+    """Unknown rates, structure-of-arrays: w (3,N) fluctuation velocities, spin (3,N) = R_i omega_i
+    (shape (3,0) when rotations are off, so that the solver carries no dead unknowns),
+    e (6,) = D L_ref in Voigt order."""
+
+    w: jnp.ndarray
+    spin: jnp.ndarray
+    e: jnp.ndarray
+
+
+class Contacts(NamedTuple):
+    """Per-pair data of the neighbour list (P pairs; padded pairs have valid = False).
+
+    Structure-of-arrays layout (vectors are (3,P)), which XLA's CPU backend runs ~2x faster.
+    i, j: (P,) particle indices (padding replaced by 0); valid: pair exists; active: delta > 0.
+    l: (3,P) branch vector x_j - x_i (m); n: (3,P) unit normal; delta: (P,) indentation (m);
+    R_i, R_j, R_star: (P,) radii (m); a_sq: (P,) squared neck radius (m^2);
+    c_n, c_t: (P,) normal / tangential damping (N s/m, or per unit reduced time);
+    c_r, c_w: (P,) neck bending / twisting coefficients (N m s, or per unit reduced time), or
+    None when the contacts carry no neck moments (``build_contacts(..., bending=False)``);
+    f_s: (P,) sintering force N_s (N, tensile < 0), zero where inactive.
+    """
+
+    i: jnp.ndarray
+    j: jnp.ndarray
+    valid: jnp.ndarray
+    active: jnp.ndarray
+    l: jnp.ndarray
+    n: jnp.ndarray
+    delta: jnp.ndarray
+    R_i: jnp.ndarray
+    R_j: jnp.ndarray
+    R_star: jnp.ndarray
+    a_sq: jnp.ndarray
+    c_n: jnp.ndarray
+    c_t: jnp.ndarray
+    f_s: jnp.ndarray
+    c_r: jnp.ndarray | None = None
+    c_w: jnp.ndarray | None = None
+
+    @property
+    def has_moments(self) -> bool:
+        """Static (pytree structure): whether the neck moments are part of the operator."""
+        return self.c_r is not None
+
+
+class SolveInfo(NamedTuple):
+    iterations: jnp.ndarray
+    residual: jnp.ndarray
+
+
+def sym_from_voigt(e):
+    """(6,) Voigt vector -> symmetric (3,3) matrix."""
+    return jnp.array([[e[0], e[5], e[4]], [e[5], e[1], e[3]], [e[4], e[3], e[2]]])
+
+
+def voigt_from_matrix_sum(m):
+    """Transpose of sym_from_voigt: (3,3) -> (6,), off-diagonal entries m_ab + m_ba."""
+    return jnp.stack([m[0, 0], m[1, 1], m[2, 2], m[1, 2] + m[2, 1], m[0, 2] + m[2, 0], m[0, 1] + m[1, 0]])
+
+
+def contact_velocity(u: Unknowns, c: Contacts, L_ref, rotations: bool):
+    """g_c (3,P): velocity of j relative to i at each contact, linear in u."""
+    D = sym_from_voigt(u.e) / L_ref
+    g = D @ c.l + u.w[:, c.j] - u.w[:, c.i]
+    if rotations:
+        g = g + jnp.cross(c.n, u.spin[:, c.i] + u.spin[:, c.j], axis=0)
+    return jnp.where(c.valid, g, 0.0)
+
+
+def relative_rotation(spin, c: Contacts):
+    """Omega_c (3,P) = omega_j - omega_i at each contact (1/s or per unit Theta), from spin = R omega."""
+    return jnp.where(c.valid, spin[:, c.j] / c.R_j - spin[:, c.i] / c.R_i, 0.0)
+
+
+def neck_moment(omega, c: Contacts):
+    """Resisting neck moment magnitude C_rot Omega (3,P): c_r on the in-plane part, c_w on the normal part."""
+    on = jnp.sum(omega * c.n, axis=0)
+    return c.c_r * omega + ((c.c_w - c.c_r) * on) * c.n
+
+
+def neck_moment_transpose(m, c: Contacts, n_particles: int):
+    """(3,N) generalised forces on the spins of moments m (3,P): +m / R_j on j, -m / R_i on i."""
+    m = jnp.where(c.valid, m, 0.0)
+    return _scatter_ends(m / c.R_j, -m / c.R_i, c, n_particles)
+
+
+def _scatter_ends(v_j, v_i, c: Contacts, n_particles: int):
+    """(..., N) sums of per-pair values (..., P): v_j onto particle j, v_i onto i (one scatter of 2P)."""
+    ij = jnp.concatenate([c.j, c.i])
+    vals = jnp.concatenate([v_j, v_i], axis=-1)
+    return jnp.zeros(v_j.shape[:-1] + (n_particles,), v_j.dtype).at[..., ij].add(vals)
+
+
+def contact_velocity_transpose(f, c: Contacts, n_particles: int, L_ref, rotations: bool) -> Unknowns:
+    """J^T f: scatter per-contact generalised forces f (3,P) back to the unknowns."""
+    f = jnp.where(c.valid, f, 0.0)
+    w, spin = _particle_rows(f, c, n_particles, rotations)
+    return Unknowns(w, spin, cell_rows(f, c, L_ref))
+
+
+def _particle_rows(f, c: Contacts, n_particles: int, rotations: bool):
+    """(w, spin) rows of J^T f for per-contact forces f (3,P) already masked to valid pairs."""
+    w = _scatter_ends(f, -f, c, n_particles)
+    if rotations:
+        t = -jnp.cross(c.n, f, axis=0)  # d(f . (n x W))/dW = f x n = -(n x f)
+        spin = _scatter_ends(t, t, c, n_particles)
+    else:
+        spin = jnp.zeros((3, 0), f.dtype)
+    return w, spin
+
+
+def cell_rows(f, c: Contacts, L_ref):
+    """(6,) cell rows G^T f of J^T f (Voigt): d(sum_c f_c . D l_c)/de with D = sym(e) / L_ref."""
+    return voigt_from_matrix_sum(f @ c.l.T) / L_ref
+
+
+def cell_velocity(e, c: Contacts, L_ref):
+    """(3,P) G e = D l_c: the relative velocity at each contact of a cell strain rate alone."""
+    return jnp.where(c.valid, (sym_from_voigt(e) / L_ref) @ c.l, 0.0)
+
+
+def apply_damping(g, c: Contacts):
+    """C g = c_t g + (c_n - c_t)(g.n) n, per contact ((3,P))."""
+    gn = jnp.sum(g * c.n, axis=0)
+    return c.c_t * g + ((c.c_n - c.c_t) * gn) * c.n
+
+
+def regularisation(c: Contacts, n_particles: int, rel):
+    """Per-particle drag eps_i = rel * (mean c_n of i's contacts), or of all contacts for a rattler;
+    and eps_cell = rel * sum c_n for the cell block. Makes K positive definite (rattlers, free
+    spins, rigid translation) while staying ``rel`` below each particle's own damping."""
+    ones = c.active.astype(c.c_n.dtype)
+    s = _scatter_ends(c.c_n, c.c_n, c, n_particles)
+    k = _scatter_ends(ones, ones, c, n_particles)
+    total = jnp.sum(c.c_n)
+    mean = jnp.where(total > 0, total / jnp.maximum(jnp.sum(ones), 1.0), 1.0)
+    eps = rel * jnp.where(k > 0, s / jnp.maximum(k, 1.0), mean)
+    return eps, rel * jnp.where(total > 0, total, 1.0)
+
+
+def make_matvec(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
+    """K u restricted to the free unknowns (identity on prescribed strain-rate components).
+
+    eps = (eps_particles (N,), eps_cell) from :func:`regularisation`; the neck moments enter
+    when ``c`` carries them (and ``rotations``).
+    """
+    eps, eps_cell = eps
+
+    def matvec(u: Unknowns) -> Unknowns:
+        uf = u._replace(e=u.e * free_mask)
+        g = contact_velocity(uf, c, L_ref, rotations)
+        k = contact_velocity_transpose(apply_damping(g, c), c, n_particles, L_ref, rotations)
+        spin = k.spin + eps * uf.spin if rotations else u.spin
+        if rotations and c.has_moments:
+            spin = spin + neck_moment_transpose(neck_moment(relative_rotation(uf.spin, c), c), c, n_particles)
+        return Unknowns(k.w + eps * uf.w, spin, (k.e + eps_cell * uf.e) * free_mask + u.e * (1.0 - free_mask))
+
+    return matvec
+
+
+def _inv3(A):
+    """Inverse of a batch of 3x3 matrices stored as (3,3,N) (cofactor formula, elementwise)."""
+    a, b, c_ = A[0, 0], A[0, 1], A[0, 2]
+    d, e, f = A[1, 0], A[1, 1], A[1, 2]
+    g, h, k = A[2, 0], A[2, 1], A[2, 2]
+    co = jnp.stack([jnp.stack([e * k - f * h, c_ * h - b * k, b * f - c_ * e]),
+                    jnp.stack([f * g - d * k, a * k - c_ * g, c_ * d - a * f]),
+                    jnp.stack([d * h - e * g, b * g - a * h, a * e - b * d])])
+    det = a * co[0, 0] + b * co[1, 0] + c_ * co[2, 0]
+    return co / det
+
+
+def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
+    """3x3 block-Jacobi preconditioner for w and spin, dense 6x6 for the cell block."""
+    eps, eps_cell = eps
+    nn = c.n[:, None, :] * c.n[None, :, :]  # (3,3,P)
+    eye = jnp.eye(3, dtype=c.l.dtype)[:, :, None]
+    Cc = jnp.where(c.valid, c.c_n * nn + c.c_t * (eye - nn), 0.0)
+
+    def safe_inv(B):
+        # The preconditioner only has to be SPD: lift each block to a condition number <= 1e7
+        # so that the cofactor inverse keeps its sign (a one-contact particle's spin block has
+        # eigenvalues c_t, c_t and eps, up to 1e15 apart).
+        tr = (B[0, 0] + B[1, 1] + B[2, 2]) / 3.0
+        return _inv3(B + jnp.maximum(eps, 1e-7 * tr) * eye)
+
+    Bw_inv = safe_inv(_scatter_ends(Cc, Cc, c, n_particles))
+    Bs_inv = None
+    if rotations:
+        Ct = jnp.where(c.valid, c.c_t * (eye - nn), 0.0)
+        Bs = _scatter_ends(Ct, Ct, c, n_particles)
+        if c.has_moments:
+            Cr = jnp.where(c.valid, c.c_r * (eye - nn) + c.c_w * nn, 0.0)
+            Bs = Bs + _scatter_ends(Cr / c.R_j**2, Cr / c.R_i**2, c, n_particles)
+        Bs_inv = safe_inv(Bs)
+    Be_inv = jnp.linalg.inv(cell_block(c, Cc, L_ref, eps_cell, free_mask))
+
+    def apply3(Binv, r):
+        return Binv[:, 0] * r[0] + Binv[:, 1] * r[1] + Binv[:, 2] * r[2]
+
+    def precond(r: Unknowns) -> Unknowns:
+        spin = apply3(Bs_inv, r.spin) if rotations else r.spin
+        return Unknowns(apply3(Bw_inv, r.w), spin, Be_inv @ r.e)
+
+    return precond
+
+
+def cell_block(c: Contacts, Cc, L_ref, eps_cell, free_mask):
+    """(6,6) cell-cell block E = G^T C G + eps_cell I of K on the free components, identity on the
+    prescribed ones (Cc (3,3,P): per-contact damping matrices, zero on invalid pairs)."""
+    cols = []
+    for (a, b) in _VOIGT_IJ:
+        E = jnp.zeros((3, 3), c.l.dtype).at[a, b].set(1.0).at[b, a].set(1.0)
+        cols.append(E @ c.l)
+    G = jnp.stack(cols, axis=1) / L_ref  # (3,6,P): d(D l)/de
+    Be = jnp.einsum("aip,abp,bjp->ij", G, Cc, G) + eps_cell * jnp.eye(6, dtype=Cc.dtype)
+    P = jnp.diag(free_mask)
+    return P @ Be @ P + jnp.diag(1.0 - free_mask)
+
+
+def make_cell_elimination(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
+    """Exact elimination of the 6 cell unknowns (their Schur complement on the particles).
+
+    With K = [[A, C], [C^T, E]] (particles, cell), the cell rows give e = E^-1 (b_e - C^T u_p)
+    exactly, and the particles solve (A - C E^-1 C^T) u_p = b_p - C E^-1 b_e, which is symmetric
+    positive definite. Conjugate gradients then run on the particles only, and the cell rows
+    (the macroscopic stress balance) hold to round-off whatever the CG tolerance: at the default
+    ``cg_tol`` free sintering is stress-free. One Schur product costs one contact-velocity
+    gather, two damping products, a (3,P)x(P,3) reduction and one scatter.
+
+    Returns (schur_matvec, reduce_rhs, recover): schur_matvec(u) on Unknowns whose e is zero;
+    reduce_rhs(b) -> the particle right-hand side (e = 0); recover(u_p, b) -> full Unknowns.
+    """
+    eps_p, eps_cell = eps
+    nn = c.n[:, None, :] * c.n[None, :, :]
+    eye = jnp.eye(3, dtype=c.l.dtype)[:, :, None]
+    Cc = jnp.where(c.valid, c.c_n * nn + c.c_t * (eye - nn), 0.0)
+    E_inv = jnp.linalg.inv(cell_block(c, Cc, L_ref, eps_cell, free_mask))
+    zero_e = jnp.zeros(6, c.l.dtype)
+
+    def cell_coupling(u: Unknowns):
+        """(C^T u_p) on the free components: cell rows of K (u_p, 0)."""
+        g = contact_velocity(u._replace(e=zero_e), c, L_ref, rotations)
+        f = apply_damping(g, c)
+        return g, f, cell_rows(f, c, L_ref) * free_mask
+
+    def schur_matvec(u: Unknowns) -> Unknowns:
+        g, f, ce = cell_coupling(u)
+        de = (E_inv @ ce) * free_mask
+        f = jnp.where(c.valid, f - apply_damping(cell_velocity(de, c, L_ref), c), 0.0)
+        w, spin = _particle_rows(f, c, n_particles, rotations)
+        w = w + eps_p * u.w
+        if rotations:
+            spin = spin + eps_p * u.spin
+            if c.has_moments:
+                spin = spin + neck_moment_transpose(neck_moment(relative_rotation(u.spin, c), c), c, n_particles)
+        return Unknowns(w, spin, zero_e)
+
+    def reduce_rhs(b: Unknowns) -> Unknowns:
+        e0 = (E_inv @ (b.e * free_mask)) * free_mask
+        f = jnp.where(c.valid, apply_damping(cell_velocity(e0, c, L_ref), c), 0.0)
+        w, spin = _particle_rows(f, c, n_particles, rotations)
+        return Unknowns(b.w - w, b.spin - spin, zero_e)
+
+    def recover(u: Unknowns, b: Unknowns) -> Unknowns:
+        _, _, ce = cell_coupling(u)
+        return Unknowns(u.w, u.spin, E_inv @ (b.e - ce))
+
+    return schur_matvec, reduce_rhs, recover
+
+
+def _dot(a: Unknowns, b: Unknowns):
+    return sum(jnp.vdot(x, y) for x, y in zip(a, b))
+
+
+def _axpy(alpha, x: Unknowns, y: Unknowns) -> Unknowns:
+    return Unknowns(*(alpha * xi + yi for xi, yi in zip(x, y)))
+
+
+def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_iterations: int = 0,
+        norm_rhs: Unknowns | None = None):
+    """Preconditioned conjugate gradients, pure and jit/vmap-able (lax.while_loop).
+
+    Stops when the preconditioned residual r^T M r <= tol^2 b^T M b. With the block-Jacobi M
+    this measures velocity errors rather than force errors, so that loosely bonded
+    particles (damping 17 decades below the mean) are resolved as well as the others.
+    ``fixed_iterations > 0`` runs exactly that many iterations instead (no stopping test), so
+    that a vmapped batch and a single run take identical iterations (bitwise-comparable sweeps).
+    ``norm_rhs``: the right-hand side whose M-norm sets the threshold (default ``b``; the
+    eliminated system passes the full one, so that its particle residual meets the same test).
+    Returns (x, SolveInfo(iterations, relative preconditioned residual)).
+    """
+    Mb = precond(b)
+    bMb = _dot(b, Mb)
+    ref = bMb if norm_rhs is None else _dot(norm_rhs, precond(norm_rhs))
+    r0 = _axpy(-1.0, matvec(x0), b)
+    z0 = precond(r0)
+    rz0 = _dot(r0, z0)
+    # the warm start is kept only when it beats x = 0 (it does not for the tangent solves
+    # that lax.custom_linear_solve runs with the same solver)
+    use_warm = rz0 < bMb
+    pick = lambda a, c: jax.tree_util.tree_map(lambda u, v: jnp.where(use_warm, u, v), a, c)
+    x0 = pick(x0, jax.tree_util.tree_map(jnp.zeros_like, x0))
+    r0, z0 = pick(r0, b), pick(z0, Mb)
+    rz0 = jnp.where(use_warm, rz0, bMb)
+    thresh = tol**2 * ref
+
+    def cond(state):
+        k, x, r, z, p, rz = state
+        if fixed_iterations > 0:
+            return k < fixed_iterations
+        return (k < maxiter) & (rz > thresh) & (bMb > 0)
+
+    def body(state):
+        k, x, r, z, p, rz = state
+        Ap = matvec(p)
+        pAp = _dot(p, Ap)
+        alpha = rz / jnp.where(pAp == 0, 1.0, pAp)
+        x = _axpy(alpha, p, x)
+        r = _axpy(-alpha, Ap, r)
+        z = precond(r)
+        rz_new = _dot(r, z)
+        beta = jnp.where(rz == 0, 0.0, rz_new / jnp.where(rz == 0, 1.0, rz))
+        p = _axpy(beta, p, z)
+        return k + 1, x, r, z, p, rz_new
+
+    k, x, r, _, _, rz = lax.while_loop(cond, body, (jnp.array(0), x0, r0, z0, z0, rz0))
+    return x, SolveInfo(k, jnp.sqrt(jnp.abs(rz) / jnp.where(ref == 0, 1.0, ref)))
+
+
+def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref, eps, free_mask,
+                rotations: bool, tol, maxiter: int, fixed_iterations: int = 0):
+    """Solve K u = b for the rates (differentiable through ``lax.custom_linear_solve``).
+
+    The cell unknowns are eliminated exactly (:func:`make_cell_elimination`); CG runs on the
+    particles' Schur complement, so the cell rows hold to round-off at any ``tol``. The
+    operator is symmetric, so reverse mode transposes the solve by solving again.
+    """
+    matvec = make_matvec(c, n_particles, L_ref, eps, free_mask, rotations)
+    precond = block_jacobi(c, n_particles, L_ref, eps, free_mask, rotations)
+    schur, reduce_rhs, recover = make_cell_elimination(c, n_particles, L_ref, eps, free_mask, rotations)
+    x0 = jax.tree_util.tree_map(lax.stop_gradient, x0)
+    x0 = x0._replace(e=jnp.zeros_like(x0.e))
+
+    # one flat right-hand side: the transpose rule of custom_linear_solve needs every leaf of b
+    # to carry a cotangent, which a constant leaf (the (3,0) spins without rotations, a cell
+    # block that does not depend on the parameters) would not
+    flat_b, unravel = ravel_pytree(b)
+
+    def flat_matvec(v):
+        return ravel_pytree(matvec(unravel(v)))[0]
+
+    def solve(mv, rhs):
+        rhs = unravel(rhs)
+        u, info = pcg(schur, reduce_rhs(rhs), x0, precond, tol, maxiter, fixed_iterations, norm_rhs=rhs)
+        return ravel_pytree(rigid_translation_exact(recover(u, rhs), rhs, eps[0]))[0], info
+
+    x, info = lax.custom_linear_solve(flat_matvec, flat_b, solve, symmetric=True, has_aux=True)
+    return unravel(x), info
+
+
+def rigid_translation_exact(u: Unknowns, b: Unknowns, eps_particles):
+    """u with its rigid translation set to that of the exact solution of K u = b.
+
+    Pair forces cancel in the sum over particles, so summing the w rows of K u = b gives
+    sum_i eps_i w_i = sum_i b_w,i exactly: the rigid translation, resisted only by the
+    regularising drag, is fixed by this identity instead of by how far CG converged it (which
+    would make it depend on the warm start).
+    """
+    shift = (jnp.sum(b.w, axis=1) - jnp.sum(eps_particles * u.w, axis=1)) / jnp.sum(eps_particles)
+    return u._replace(w=u.w + shift[:, None])
+
+
+def branch_vectors(s, H, i, j):
+    """(3,P) x_j - x_i through the nearest periodic image, x = H s.
+
+    jax-md's ``periodic_general`` displacement is not used here: its ``transform`` carries a
+    custom JVP that passes fractional tangents through unscaled by the box (to give
+    real-space forces from ``grad``), which makes forward-mode derivatives of positions wrong.
+    ``space.periodic_displacement`` and ``space.raw_transform`` have exact derivatives.
+    """
+    ds = space.periodic_displacement(jnp.asarray(1.0, s.dtype), s[j] - s[i])
+    return space.raw_transform(H, ds).T
+
+
+def build_contacts(s, H, radii, idx, materials, pair_coeff, bending: bool = False):
+    """Contact geometry and coefficients for the pairs of an OrderedSparse list.
+
+    Args:
+      s: (N,3) fractional positions; H: (3,3) cell (m); radii: (N,) (m);
+      idx: (2,P) neighbour pairs, padding = N; materials: (N,) int;
+      pair_coeff: function (mat_i, mat_j) -> (gamma_s, psi, eta, delta_ratio) per pair;
+      bending: also the neck bending / twisting coefficients c_r, c_w (else None: no moments).
+    """
+    N = s.shape[0]
+    valid = idx[0] < N
+    i = jnp.where(valid, idx[0], 0)
+    j = jnp.where(valid, idx[1], 0)
+    l = branch_vectors(s, H, i, j)
+    d_sq = jnp.sum(l * l, axis=0)
+    d = jnp.sqrt(jnp.where(valid, d_sq, 1.0))
+    n = jnp.where(valid, l / d, 0.0)
+    R_i, R_j = radii[i], radii[j]
+    delta = jnp.where(valid, R_i + R_j - d, -jnp.inf)
+    active = valid & (delta > 0)
+    R_star = contact.effective_radius(R_i, R_j)
+    a_sq = jnp.where(active, contact.neck_radius_sq(R_star, jnp.where(active, delta, 0.0)), 0.0)
+    gamma_s, psi, eta, ratio = pair_coeff(materials[i], materials[j])
+    c_n = jnp.where(active, contact.normal_viscosity(a_sq, ratio), 0.0)
+    c_t = jnp.where(active, contact.tangential_viscosity(a_sq, R_star, eta, ratio), 0.0)
+    a = contact.neck_radius(a_sq, active)
+    f_s = jnp.where(active, contact.sintering_force(a, R_star, gamma_s, psi), 0.0)
+    delta = jnp.where(valid, delta, 0.0)
+    c_r = c_w = None
+    if bending:
+        c_r = jnp.where(active, contact.bending_viscosity(a_sq, ratio), 0.0)
+        c_w = jnp.where(active, contact.twisting_viscosity(c_t, a_sq), 0.0)
+    return Contacts(i, j, valid, active, l, n, delta, R_i, R_j, R_star, a_sq, c_n, c_t, f_s, c_r, c_w)
+
+
+def rhs(c: Contacts, n_particles: int, L_ref, volume, sigma_ext_voigt, free_mask, rotations: bool) -> Unknowns:
+    """b = J^T (N_s n) + V sigma_ext (free cell components); sigma_ext tension-positive (Pa)."""
+    b = contact_velocity_transpose(c.f_s * c.n, c, n_particles, L_ref, rotations)
+    ext = volume * sigma_ext_voigt * jnp.array([1.0, 1, 1, 2, 2, 2]) / L_ref
+    return b._replace(e=(b.e + ext) * free_mask)
+
+
+def cell_stress(c: Contacts, g, volume):
+    """Love-Weber stress sigma = -(1/V) sum_c f_c (x) l_c (Pa, tension positive), Voigt (6,).
+
+    f_c = N n + T is the force on j from i: N = c_n delta_dot + N_s, T = -c_t g_t.
+    """
+    gn = jnp.sum(g * c.n, axis=0)
+    N = -c.c_n * gn + c.f_s
+    f = N * c.n - c.c_t * (g - gn * c.n)
+    f = jnp.where(c.active, f, 0.0)
+    S = -(f @ c.l.T) / volume
+    S = 0.5 * (S + S.T)
+    return jnp.stack([S[a, b] for (a, b) in _VOIGT_IJ])

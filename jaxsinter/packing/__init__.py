@@ -1,0 +1,1 @@
+"""Packing generation (size distributions to jammed, compacted sphere packings). Imports ``core``."""
