@@ -47,7 +47,8 @@ from jaxsinter.core.engine import StepOptions  # noqa: E402
 from jaxsinter.packing.generate import generate_packing, generate_porous_packing  # noqa: E402
 from jaxsinter.core.params import COPPER, delta_b, make_params  # noqa: E402
 from jaxsinter.core.schedule import from_segments, isothermal  # noqa: E402
-from jaxsinter.run.simulate import StopCondition, simulate_batch  # noqa: E402
+from jaxsinter.run.control import StopCondition  # noqa: E402
+from jaxsinter.run.simulate import simulate_batch  # noqa: E402
 from jaxsinter.core.size_distribution import SizeDistribution  # noqa: E402
 
 T_REF_K = 1323.0

@@ -106,7 +106,8 @@ def _run_engine(meta, seeds, n, step):
     from jaxsinter.core.engine import StepOptions
     from jaxsinter.core.params import make_params
     from jaxsinter.core.schedule import isothermal
-    from jaxsinter.run.simulate import StopCondition, simulate_batch
+    from jaxsinter.run.control import StopCondition
+    from jaxsinter.run.simulate import simulate_batch
 
     from fitting.model import MasterCurve
     from fitting.production import packing_for_sample

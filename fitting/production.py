@@ -197,7 +197,8 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
     """
     from jaxsinter.core.params import make_params
     from jaxsinter.core.schedule import isothermal
-    from jaxsinter.run.simulate import StopCondition, simulate_batch
+    from jaxsinter.run.control import StopCondition
+    from jaxsinter.run.simulate import simulate_batch
 
     from .model import MasterCurve
 

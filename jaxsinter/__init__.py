@@ -41,7 +41,8 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from .run.simulate import CellControl, RunResult, StopCondition, simulate, simulate_batch  # noqa: E402
+from .run.control import CellControl, RunResult, StopCondition  # noqa: E402
+from .run.simulate import simulate, simulate_batch  # noqa: E402
 from . import lazy_exports as _lazy  # noqa: E402
 
 # everything else is imported on first use, so that ``import jaxsinter.io.dp3d`` (or a command

@@ -9,7 +9,8 @@ from jaxsinter.core import params as P
 from jaxsinter.core import rate_problem as rp
 from jaxsinter.core.engine import LIMIT_KINDS, StepOptions
 from jaxsinter.core.schedule import isothermal
-from jaxsinter.run.simulate import CellControl, StopCondition, simulate
+from jaxsinter.run.control import CellControl, StopCondition
+from jaxsinter.run.simulate import simulate
 
 from helpers import pair_packing
 

@@ -11,7 +11,8 @@ from jaxsinter.errors import SolverError, StallError
 from jaxsinter.io.packing_file import load_packing
 from jaxsinter.run.health import StallCheck
 from jaxsinter.core.schedule import isothermal
-from jaxsinter.run.simulate import CellControl, StopCondition, simulate
+from jaxsinter.run.control import CellControl, StopCondition
+from jaxsinter.run.simulate import simulate
 
 
 T_AL = 1773.0

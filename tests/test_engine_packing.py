@@ -9,7 +9,8 @@ from jaxsinter.core.engine import StepOptions
 from jaxsinter.io.dp3d import read_coordinates
 from jaxsinter.core.rate_problem import VOIGT
 from jaxsinter.core.schedule import isothermal
-from jaxsinter.run.simulate import CellControl, StopCondition, simulate, simulate_batch
+from jaxsinter.run.control import CellControl, StopCondition
+from jaxsinter.run.simulate import simulate, simulate_batch
 
 from helpers import DP3D_CU400
 
@@ -174,18 +175,18 @@ def test_neighbour_list_holds_every_contact_and_check_can_fail(cu400):
     with one contact removed fails it."""
     import dataclasses
 
-    from jaxsinter.run.simulate import _DISPLACEMENT, _holds, _Neighbours
+    from jaxsinter.run.neighbours import DISPLACEMENT, Neighbours, holds
 
     s = jnp.asarray(cu400.fractional_positions())
     H = jnp.asarray(cu400.cell_m)
-    nbr = _Neighbours(_DISPLACEMENT, cu400.cell_m, 2 * cu400.radii_m.max(), 0.3 * cu400.radii_m.mean(), 1.5,
+    nbr = Neighbours(DISPLACEMENT, cu400.cell_m, 2 * cu400.radii_m.max(), 0.3 * cu400.radii_m.mean(), 1.5,
                       jnp.float64)
     nb = nbr.allocate(s, H, cu400.radii_m)
-    assert _holds(s, H, nb, cu400.radii_m) and not nbr.brute_force
+    assert holds(s, H, nb, cu400.radii_m) and not nbr.brute_force
     idx = np.asarray(nb.idx).copy()
     from jaxsinter.core.particles import pair_overlaps
 
     i, j, _ = pair_overlaps(np.asarray(s) @ np.asarray(H).T, cu400.radii_m, cu400.cell_m)
     k = np.flatnonzero(((idx[0] == i[0]) & (idx[1] == j[0])) | ((idx[0] == j[0]) & (idx[1] == i[0])))
     idx[:, k] = cu400.n
-    assert not _holds(s, H, dataclasses.replace(nb, idx=jnp.asarray(idx)), cu400.radii_m)
+    assert not holds(s, H, dataclasses.replace(nb, idx=jnp.asarray(idx)), cu400.radii_m)

@@ -11,7 +11,7 @@ from jax_md import partition
 from jaxsinter.core import engine
 from jaxsinter.core import params as P
 from jaxsinter.io.packing_file import load_packing
-from jaxsinter.run.simulate import _DISPLACEMENT
+from jaxsinter.run.neighbours import DISPLACEMENT
 
 T_REF, T_RUN = 1773.0, 1750.0
 ALUMINA = Path(__file__).parent / "data" / "alumina_lognormal_n120.h5"
@@ -24,7 +24,7 @@ def case():
     pk = load_packing(ALUMINA)
     H0 = jnp.asarray(pk.cell_m)
     r_c, skin = 2 * float(pk.radii_m.max()) * (1 + 1e-6), 0.6 * float(pk.radii_m.mean())
-    nf = partition.neighbor_list(_DISPLACEMENT, H0, r_cutoff=jnp.asarray(r_c), dr_threshold=jnp.asarray(skin),
+    nf = partition.neighbor_list(DISPLACEMENT, H0, r_cutoff=jnp.asarray(r_c), dr_threshold=jnp.asarray(skin),
                                  fractional_coordinates=True, format=partition.OrderedSparse, capacity_multiplier=1.5)
     s0 = jnp.asarray(pk.fractional_positions())
     idx = nf.allocate(s0, box=H0).idx  # generous skin: one list for the whole (short) run

@@ -107,7 +107,8 @@ def test_constrained_film_opens_discontinuities_free_film_closes_them(tmp_path):
     from jaxsinter.mlcc.discontinuity import DiscontinuityTracker, discontinuity
     from jaxsinter.core.engine import StepOptions
     from jaxsinter.io.packing_file import load_packing, save_packing
-    from jaxsinter.run.simulate import StopCondition, simulate_batch
+    from jaxsinter.run.control import StopCondition
+    from jaxsinter.run.simulate import simulate_batch
 
     p = mlcc.make_film(seed=0)
     m = mlcc.MLCCModel()
@@ -210,7 +211,8 @@ def test_neck_additive_film_is_the_bare_film_on_a_stretched_time_axis():
 
     from jaxsinter.core.engine import StepOptions
     from jaxsinter.core.schedule import from_segments
-    from jaxsinter.run.simulate import StopCondition, simulate_batch
+    from jaxsinter.run.control import StopCondition
+    from jaxsinter.run.simulate import simulate_batch
 
     jax.config.update("jax_enable_x64", True)
     pk = mlcc.make_film(seed=0, lateral_size_um=3.5)

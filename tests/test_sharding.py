@@ -16,7 +16,8 @@ from jaxsinter.core import params as P
 from jaxsinter.core.engine import StepOptions
 from jaxsinter.io.dp3d import read_coordinates
 from jaxsinter.core.schedule import isothermal, from_segments
-from jaxsinter.run.simulate import CellControl, StopCondition, simulate_batch
+from jaxsinter.run.control import CellControl, StopCondition
+from jaxsinter.run.simulate import simulate_batch
 pk = read_coordinates({str(DP3D_CU400 / 'p400p6365R6p75')!r})
 pr = P.params_from_materials([P.COPPER], T_ref_K=1373.15, eta=0.01)
 pr2 = pr._replace(pair=pr.pair._replace(eta=pr.pair.eta * 3))

@@ -22,7 +22,9 @@ from ..core import rate_problem as rp
 from ..core.engine import StepOptions
 from ..core.particles import Packing
 from ..core.schedule import isothermal
-from ..run.simulate import CellControl, StopCondition, _DISPLACEMENT, _Neighbours, simulate
+from ..run.control import CellControl, StopCondition
+from ..run.neighbours import DISPLACEMENT, Neighbours
+from ..run.simulate import simulate
 
 T_1100C = 1373.15
 DP3D = Path(__file__).resolve().parents[2] / "data_reference" / "dp3d_cu400" / "p400p6365R6p75"  # in the checkout
@@ -61,7 +63,7 @@ def kernel_ratios(pk: Packing, dtype=jnp.float32) -> dict:
     H = jnp.asarray(pk.cell_m, dtype)
     R = jnp.asarray(pk.radii_m, dtype)
     rc = jnp.asarray(2 * pk.radii_m.max(), dtype)
-    nbr = _Neighbours(_DISPLACEMENT, pk.cell_m, float(rc), 0.3 * float(pk.radii_m.mean()), 1.25, dtype)
+    nbr = Neighbours(DISPLACEMENT, pk.cell_m, float(rc), 0.3 * float(pk.radii_m.mean()), 1.25, dtype)
     nb = nbr.allocate(s, H, pk.radii_m)
     idx = nb.idx
     coeff = lambda a, b: (1.72 + 0 * a, 2.548 + 0 * a, 0.01 + 0 * a, 1.0 + 0 * a)

@@ -45,7 +45,7 @@ from ..core.engine import StepOptions
 from ..errors import InputError
 from ..core.particles import Packing
 from ..core.schedule import Schedule, check_kelvin, from_segments
-from ..run.simulate import CellControl, StopCondition
+from ..run.control import CellControl, StopCondition
 
 PRESETS = {"Cu": P.COPPER, "Ni": P.NICKEL, "Al2O3": P.ALUMINA}
 

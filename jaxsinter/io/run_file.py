@@ -15,7 +15,8 @@ import numpy as np
 from .config import RunConfig
 from ..core.engine import State
 from .hdf5 import VARIABLE, RunWriter
-from ..run.simulate import OBSERVABLE_UNITS, RunResult, simulate
+from ..run.control import OBSERVABLE_UNITS, RunResult
+from ..run.simulate import simulate
 
 
 def _config_json(cfg: RunConfig) -> dict:

@@ -95,7 +95,7 @@ import numpy as np
 from ..errors import InputError
 from ..core.params import NICKEL, R_GAS, Material, delta_b, params_from_materials
 from ..core.schedule import Schedule, from_segments
-from ..run.simulate import CellControl
+from ..run.control import CellControl
 
 NI_DELTA_D0B_HANDBOOK = NICKEL.delta_D0b  # 3.5e-15 m^3/s (docs/physics.md §1.1)
 NI_DELTA_D0B_EFFECTIVE = 3.5e-19  # m^3/s, effective (module docstring)

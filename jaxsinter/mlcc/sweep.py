@@ -259,19 +259,41 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
     layout of :func:`write_sweep_h5` at the end); ``resume=True`` continues a killed sweep from
     that file (finished variants are read back, running ones restart from their checkpoint).
     """
-    import jax.numpy as jnp
-
-    from .discontinuity import DiscontinuityTracker, discontinuity
-    from ..core.engine import State, StepOptions
-    from .model import MLCCModel, film_cell, film_density, mlcc_schedule, theta_ni_at_end
-    from ..core.particles import Packing
-    from ..run.simulate import NeighbourGeometry, StopCondition, batch_is_sharded, simulate_batch
-
     vary = dict(vary or {})
     t0 = time.perf_counter()
     variants = build_variants(cfg, vary, seeds)
     if out_path is not None:
         check_target(out_path, resume, overwrite)  # before any packing is generated
+    packs = _sweep_packings(variants, equalise_seeds)
+    runs = _SweepRuns.of(variants, packs, cfg["numerics"])
+    groups, geometry = _sweep_batches(packs, batch)
+    writer = None
+    if out_path is not None:
+        writer = SweepFile(out_path, cfg, vary, seeds, [v.values for v in variants], [v.seed for v in variants],
+                           packs, resume=resume, overwrite=overwrite)
+    results, series, summary = [None] * len(variants), [None] * len(variants), [None] * len(variants)
+    try:
+        for idx in groups.values():
+            todo = [b for b in idx if writer is None or not writer.is_done(b)]
+            if todo:
+                _run_sweep_batch(todo, runs, geometry[packs[todo[0]].n], writer, track, progress, shard,
+                                 results, series, summary)
+        if writer is not None:
+            _read_back_finished(writer, packs, series, summary)
+        out = _sweep_result(variants, vary, cfg, summary, series, time.perf_counter() - t0, groups, batch, shard)
+        out._results = results
+        if writer is not None:
+            _write_summary(writer.f, out)
+            writer.mark_complete()
+    finally:
+        if writer is not None:
+            writer.close()
+    return out
+
+
+def _sweep_packings(variants, equalise_seeds: bool) -> list:
+    """One packing per variant, generated once per packing configuration; with ``equalise_seeds``
+    the packings of one composition are cut to the smallest particle count among its seeds."""
     cache = {}
     for v in variants:
         key = _packing_key(v.config)
@@ -282,31 +304,64 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
         for key in cache:
             comp = tuple(kv for kv in key if kv[0] != "seed")
             by_comp.setdefault(comp, []).append(key)
-        for comp, keys in by_comp.items():
+        for keys in by_comp.values():
             n_min = min(cache[k][0].n for k in keys)
             for k in keys:
                 if cache[k][0].n > n_min:
                     cache[k] = (make_packing(cache[k][1], n_target=n_min), cache[k][1])
-    packs, params, scheds, cells, models = [], [], [], [], []
-    model_names = set(_model_fields())
-    for v in variants:
-        c = v.config
-        packs.append(cache[_packing_key(c)][0])
-        m = MLCCModel(**{k: float(x) for k, x in c["model"].items() if k in model_names},
-                      neck_additive_volume_fraction=_additive_fractions(c)[1])
-        models.append(m)
-        params.append(m.params())
-        s = c["schedule"]
-        sc = mlcc_schedule(float(s["heating_rate"]), float(s["T_end_C"]), float(s["T_start_C"]), float(s["hold_s"]))
-        scheds.append(sc)
-        cells.append(film_cell(str(c["model"].get("cell", "bt")), sc, m))
-    num = cfg["numerics"]
-    opts = StepOptions(max_delta_fraction=float(num["max_delta_fraction"]), chunk_steps=int(num["chunk_steps"]),
-                       cg_tol=float(num["cg_tol"]), cg_fixed_iterations=int(num["cg_fixed_iterations"]),
-                       neck_bending=bool(num["neck_bending"]))
-    max_steps = int(num["max_steps"])
-    pixel = lambda p: float(num["pixel_fraction"]) * float(p.radii_m[p.materials == 0].min())  # noqa: E731
-    theta = [theta_ni_at_end(s, m) for s, m in zip(scheds, models)]
+    return [cache[_packing_key(v.config)][0] for v in variants]
+
+
+@dataclasses.dataclass
+class _SweepRuns:
+    """Per variant (sweep order): packing, parameters, schedule, cell control, model and the reduced
+    time of its Ni at the end; shared step options, step budget and pixel rule."""
+
+    packs: list
+    params: list
+    scheds: list
+    cells: list
+    models: list
+    theta: list
+    options: object
+    max_steps: int
+    pixel_fraction: float
+
+    @staticmethod
+    def of(variants, packs, num: dict) -> "_SweepRuns":
+        from ..core.engine import StepOptions
+        from .model import MLCCModel, film_cell, mlcc_schedule, theta_ni_at_end
+
+        params, scheds, cells, models = [], [], [], []
+        model_names = set(_model_fields())
+        for v in variants:
+            c = v.config
+            m = MLCCModel(**{k: float(x) for k, x in c["model"].items() if k in model_names},
+                          neck_additive_volume_fraction=_additive_fractions(c)[1])
+            s = c["schedule"]
+            sc = mlcc_schedule(float(s["heating_rate"]), float(s["T_end_C"]), float(s["T_start_C"]), float(s["hold_s"]))
+            models.append(m)
+            params.append(m.params())
+            scheds.append(sc)
+            cells.append(film_cell(str(c["model"].get("cell", "bt")), sc, m))
+        opts = StepOptions(max_delta_fraction=float(num["max_delta_fraction"]), chunk_steps=int(num["chunk_steps"]),
+                           cg_tol=float(num["cg_tol"]), cg_fixed_iterations=int(num["cg_fixed_iterations"]),
+                           neck_bending=bool(num["neck_bending"]))
+        theta = [theta_ni_at_end(s, m) for s, m in zip(scheds, models)]
+        return _SweepRuns(packs, params, scheds, cells, models, theta, opts, int(num["max_steps"]),
+                          float(num["pixel_fraction"]))
+
+    def pixel(self, b) -> float:
+        """Pixel size (m) of variant b's discontinuity raster: a fraction of its smallest Ni radius."""
+        p = self.packs[b]
+        return self.pixel_fraction * float(p.radii_m[p.materials == 0].min())
+
+
+def _sweep_batches(packs, batch: bool):
+    """({batch key: variant indices}, {particle count: neighbour geometry}): one batch per particle
+    count (or one per variant without ``batch``)."""
+    from ..run.neighbours import NeighbourGeometry
+
     groups = {}
     for b, p in enumerate(packs):
         groups.setdefault(p.n, []).append(b)
@@ -319,98 +374,104 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
         geometry[n] = NeighbourGeometry.of(sel).with_capacity_for(sel)
     if not batch:
         groups = {("seq", b): [b] for b in range(len(packs))}
-    writer = None
-    if out_path is not None:
-        writer = SweepFile(out_path, cfg, vary, seeds, [v.values for v in variants], [v.seed for v in variants],
-                           packs, resume=resume, overwrite=overwrite)
-    results = [None] * len(variants)
-    series = [None] * len(variants)
-    summary = [None] * len(variants)  # per variant: RESULT_NAMES, hole areas, final packing
-    try:
-        for key, idx in groups.items():
-            todo = [b for b in idx if writer is None or not writer.is_done(b)]
-            if not todo:
-                continue
-            sel = [packs[b] for b in todo]
-            pix = pixel(packs[todo[0]])
-            steps_so_far = [0] * len(todo)
+    return groups, geometry
 
-            def write(k, rows, st, ever_keys, todo=todo, steps_so_far=steps_so_far):
-                steps_so_far[k] += len(rows["time_s"])
-                srs = tracker.series[k]
-                writer.write_chunk(todo[k], rows, (srs["time_s"][-1], srs["discontinuity"][-1],
-                                                   srs["relative_density"][-1]), st, ever_keys, steps_so_far[k])
 
-            tracker = None
-            if track or writer is not None:
-                # its first row is the green state of each packing
-                tracker = DiscontinuityTracker(sel, pixel_size_m=pix, chain=write if writer is not None else None)
-            checkpoints = [None] * len(todo)
-            if writer is not None:
-                checkpoints = [writer.prepare_resume(b, tuple(tracker.series[k][n][0] for n in
-                                                              ("time_s", "discontinuity", "relative_density")))
-                               for k, b in enumerate(todo)]
-            steps_before = [ck.n_steps if ck else 0 for ck in checkpoints]
-            steps_so_far[:] = steps_before
-            stops = [StopCondition(max_steps=max(1, max_steps - n)) for n in steps_before]
-            init = ever = None
-            if any(ck is not None for ck in checkpoints):
-                init = [None if ck is None else State(jnp.asarray(ck.fractional_positions), jnp.asarray(ck.cell_m),
-                                                      jnp.asarray(ck.time_s), jnp.asarray(ck.theta))
-                        for ck in checkpoints]
-                ever = [None if ck is None else ck.ever_contact_keys for ck in checkpoints]
-            res = simulate_batch(sel, [params[b] for b in todo], [scheds[b] for b in todo],
-                                 [cells[b] for b in todo], stops, opts, dtype=jnp.float64,
-                                 on_chunk=tracker, progress=progress, shard=shard,
-                                 neighbour_geometry=geometry[packs[todo[0]].n],
-                                 initial_states=init, initial_ever_keys=ever)
-            for k, b in enumerate(todo):
-                r = res[k]
-                results[b] = r
-                d = discontinuity(r.final_packing, "Ni", pixel_size_m=pixel(packs[b]))
-                summary[b] = dict(discontinuity=d.discontinuity, final_density=film_density(r.final_packing),
-                                  n_holes=d.n_holes, n_opened=r.observables["n_opened"][-1],
-                                  n_steps=r.n_steps + steps_before[k], theta_ni=theta[b],
-                                  hole_areas_m2=d.hole_areas_m2, final_packing=r.final_packing)
-                if writer is not None:
-                    summary[b]["n_opened"] = writer.last_finite(b, "n_opened", r.observables["n_opened"])
-                    # the row of the final state completes the stored series
-                    writer.finish(b, summary[b], d.hole_areas_m2, r.final_packing,
-                                  {name: r.observables[name][-1:] for name in r.observables})
-                    series[b] = writer.series(b)
-                else:
-                    o = r.observables
-                    ser = dict(time_s=o["time_s"], temperature_K=o["temperature_K"], strain_xx=o["strain_xx"])
-                    if tracker is not None:
-                        a = tracker.arrays(k)
-                        ser.update(chunk_time_s=a["time_s"], discontinuity=a["discontinuity"])
-                    series[b] = ser
-        if writer is not None:
-            for b in range(len(variants)):
-                if summary[b] is None:  # finished before a resume
-                    st = writer.result(b)
-                    p = packs[b]
-                    fp = Packing(st["positions_m"], p.radii_m, st["cell_m"], p.materials, p.material_names)
-                    summary[b] = {**{k: st[k] for k in RESULT_NAMES},
-                                  "hole_areas_m2": st["hole_areas_m2"], "final_packing": fp}
-                    series[b] = writer.series(b)
-        col = lambda k: np.array([s[k] for s in summary])  # noqa: E731
-        out = SweepResult(
-            variants=variants, vary=vary, config=cfg, discontinuity=col("discontinuity").astype(float),
-            final_density=col("final_density").astype(float), n_holes=col("n_holes"), n_opened=col("n_opened"),
-            n_steps=col("n_steps"), theta_ni=col("theta_ni").astype(float),
-            hole_areas_m2=[np.asarray(s["hole_areas_m2"]) for s in summary], series=series,
-            final_packings=[s["final_packing"] for s in summary],
-            wall_s=time.perf_counter() - t0, n_batches=len(groups),
-            sharded=bool(batch and shard and any(batch_is_sharded(len(ix)) for ix in groups.values())))
-        out._results = results
-        if writer is not None:
-            _write_summary(writer.f, out)
-            writer.mark_complete()
-    finally:
-        if writer is not None:
-            writer.close()
-    return out
+def _run_sweep_batch(todo, runs: _SweepRuns, geometry, writer, track, progress, shard, results, series, summary):
+    """Run the variants ``todo`` in one simulate_batch call (resumed from their checkpoints in the
+    sweep file, if any) and fill their entries of results, series and summary."""
+    import jax.numpy as jnp
+
+    from ..core.engine import State
+    from ..run.control import StopCondition
+    from ..run.simulate import simulate_batch
+    from .discontinuity import DiscontinuityTracker
+
+    sel = [runs.packs[b] for b in todo]
+    steps_so_far = [0] * len(todo)
+
+    def write(k, rows, st, ever_keys):
+        steps_so_far[k] += len(rows["time_s"])
+        srs = tracker.series[k]
+        writer.write_chunk(todo[k], rows, (srs["time_s"][-1], srs["discontinuity"][-1],
+                                           srs["relative_density"][-1]), st, ever_keys, steps_so_far[k])
+
+    tracker = None
+    if track or writer is not None:
+        # its first row is the green state of each packing
+        tracker = DiscontinuityTracker(sel, pixel_size_m=runs.pixel(todo[0]), chain=write if writer is not None else None)
+    checkpoints = [None] * len(todo)
+    if writer is not None:
+        checkpoints = [writer.prepare_resume(b, tuple(tracker.series[k][n][0] for n in
+                                                      ("time_s", "discontinuity", "relative_density")))
+                       for k, b in enumerate(todo)]
+    steps_before = [ck.n_steps if ck else 0 for ck in checkpoints]
+    steps_so_far[:] = steps_before
+    stops = [StopCondition(max_steps=max(1, runs.max_steps - n)) for n in steps_before]
+    init = ever = None
+    if any(ck is not None for ck in checkpoints):
+        init = [None if ck is None else State(jnp.asarray(ck.fractional_positions), jnp.asarray(ck.cell_m),
+                                              jnp.asarray(ck.time_s), jnp.asarray(ck.theta))
+                for ck in checkpoints]
+        ever = [None if ck is None else ck.ever_contact_keys for ck in checkpoints]
+    res = simulate_batch(sel, [runs.params[b] for b in todo], [runs.scheds[b] for b in todo],
+                         [runs.cells[b] for b in todo], stops, runs.options, dtype=jnp.float64,
+                         on_chunk=tracker, progress=progress, shard=shard, neighbour_geometry=geometry,
+                         initial_states=init, initial_ever_keys=ever)
+    for k, b in enumerate(todo):
+        results[b] = res[k]
+        summary[b], series[b] = _record_variant(b, k, res[k], steps_before[k], runs, writer, tracker)
+
+
+def _record_variant(b, k, r, steps_before: int, runs: _SweepRuns, writer, tracker):
+    """(summary, series) of variant b (position k of its batch) from its RunResult; with a sweep
+    file, the variant's result is written and its series read back from the file."""
+    from .discontinuity import discontinuity
+    from .model import film_density
+
+    d = discontinuity(r.final_packing, "Ni", pixel_size_m=runs.pixel(b))
+    summary = dict(discontinuity=d.discontinuity, final_density=film_density(r.final_packing),
+                   n_holes=d.n_holes, n_opened=r.observables["n_opened"][-1],
+                   n_steps=r.n_steps + steps_before, theta_ni=runs.theta[b],
+                   hole_areas_m2=d.hole_areas_m2, final_packing=r.final_packing)
+    if writer is not None:
+        summary["n_opened"] = writer.last_finite(b, "n_opened", r.observables["n_opened"])
+        # the row of the final state completes the stored series
+        writer.finish(b, summary, d.hole_areas_m2, r.final_packing,
+                      {name: r.observables[name][-1:] for name in r.observables})
+        return summary, writer.series(b)
+    o = r.observables
+    ser = dict(time_s=o["time_s"], temperature_K=o["temperature_K"], strain_xx=o["strain_xx"])
+    if tracker is not None:
+        a = tracker.arrays(k)
+        ser.update(chunk_time_s=a["time_s"], discontinuity=a["discontinuity"])
+    return summary, ser
+
+
+def _read_back_finished(writer, packs, series, summary):
+    """Summary and series of the variants that had finished before a resume, read from the file."""
+    from ..core.particles import Packing
+
+    for b, p in enumerate(packs):
+        if summary[b] is None:
+            st = writer.result(b)
+            fp = Packing(st["positions_m"], p.radii_m, st["cell_m"], p.materials, p.material_names)
+            summary[b] = {**{k: st[k] for k in RESULT_NAMES}, "hole_areas_m2": st["hole_areas_m2"], "final_packing": fp}
+            series[b] = writer.series(b)
+
+
+def _sweep_result(variants, vary, cfg, summary, series, wall_s, groups, batch, shard) -> SweepResult:
+    from ..run.simulate import batch_is_sharded
+
+    col = lambda k: np.array([s[k] for s in summary])  # noqa: E731
+    return SweepResult(
+        variants=variants, vary=vary, config=cfg, discontinuity=col("discontinuity").astype(float),
+        final_density=col("final_density").astype(float), n_holes=col("n_holes"), n_opened=col("n_opened"),
+        n_steps=col("n_steps"), theta_ni=col("theta_ni").astype(float),
+        hole_areas_m2=[np.asarray(s["hole_areas_m2"]) for s in summary], series=series,
+        final_packings=[s["final_packing"] for s in summary],
+        wall_s=wall_s, n_batches=len(groups),
+        sharded=bool(batch and shard and any(batch_is_sharded(len(ix)) for ix in groups.values())))
 
 
 def write_sweep_h5(path, res: SweepResult) -> None:

@@ -15,7 +15,8 @@ from jaxsinter.core import params as P
 from jaxsinter.core.engine import LIMIT_KINDS, StepOptions
 from jaxsinter.io.packing_file import load_packing
 from jaxsinter.core.schedule import isothermal
-from jaxsinter.run.simulate import CellControl, StopCondition, simulate
+from jaxsinter.run.control import CellControl, StopCondition
+from jaxsinter.run.simulate import simulate
 
 bending, max_steps = sys.argv[1] == "1", int(sys.argv[2])
 pk = load_packing(Path(__file__).resolve().parents[2] / "tests" / "data" / "alumina_lognormal_n120.h5")

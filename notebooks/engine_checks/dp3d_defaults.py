@@ -17,7 +17,8 @@ from jaxsinter.core.engine import StepOptions
 from jaxsinter.io.dp3d import read_coordinates
 from jaxsinter.core.rate_problem import VOIGT
 from jaxsinter.core.schedule import isothermal
-from jaxsinter.run.simulate import CellControl, StopCondition, simulate
+from jaxsinter.run.control import CellControl, StopCondition
+from jaxsinter.run.simulate import simulate
 
 OPTIONS = dict(defaults=StepOptions(), off=StepOptions(neck_bending=False), on=StepOptions(neck_bending=True),
                off9=StepOptions(neck_bending=False, cg_tol=1e-9), on9=StepOptions(neck_bending=True, cg_tol=1e-9),

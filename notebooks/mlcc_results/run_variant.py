@@ -25,7 +25,8 @@ from jaxsinter.mlcc.model import model as mlcc  # noqa: E402
 from jaxsinter.mlcc.discontinuity import DiscontinuityTracker, discontinuity  # noqa: E402
 from jaxsinter.core.engine import StepOptions  # noqa: E402
 from jaxsinter.io.packing_file import save_packing  # noqa: E402
-from jaxsinter.run.simulate import StopCondition, simulate_batch  # noqa: E402
+from jaxsinter.run.control import StopCondition  # noqa: E402
+from jaxsinter.run.simulate import simulate_batch  # noqa: E402
 from summarise import run_tag  # noqa: E402  (this folder)
 
 ap = argparse.ArgumentParser()
