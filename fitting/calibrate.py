@@ -558,21 +558,14 @@ def load_config(path) -> dict:
     """Read a TOML config; unknown sections/keys raise InputError naming them. Paths are made
     absolute relative to the config file."""
     import pathlib
-    import tomllib
+
+    from jaxsinter.io.toml import check_tables, parse_toml
 
     path = pathlib.Path(path)
     if not path.is_file():
         raise InputError("config", str(path), "file not found")
-    try:
-        cfg = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(path.name, str(e), "not valid TOML") from None
-    for sec, vals in cfg.items():
-        if sec not in CONFIG_SECTIONS:
-            raise InputError(f"{path.name}: [{sec}]", sec, f"unknown section; use {sorted(CONFIG_SECTIONS)}")
-        for k in vals:
-            if k not in CONFIG_SECTIONS[sec]:
-                raise InputError(f"{path.name}: [{sec}].{k}", vals[k], f"unknown key; use {sorted(CONFIG_SECTIONS[sec])}")
+    cfg = parse_toml(path.read_text(), path.name)
+    check_tables(cfg, CONFIG_SECTIONS, f"{path.name}: ")
     if "sample" not in cfg.get("data", {}):
         raise InputError(f"{path.name}: [data].sample", None, "missing: the sample description JSON")
     cfg["data"]["sample"] = str((path.parent / cfg["data"]["sample"]).resolve())

@@ -29,13 +29,12 @@ import pathlib
 
 import numpy as np
 
+from jaxsinter.core.schedule import check_kelvin_series
 from jaxsinter.errors import InputError
 
 REQUIRED_COLUMNS = ("time_s", "temperature_K", "relative_density")
 CELSIUS_COLUMN = "temperature_C"  # accepted instead of temperature_K; converted with + 273.15
 OPTIONAL_COLUMNS = ("strain_axial", "strain_radial")
-CELSIUS_FIRST_K = 250.0  # a first temperature below this (K) is almost surely Celsius
-CELSIUS_MAX_K = 400.0  # a sintering run whose maximum is below this (K) is almost surely Celsius
 SCHEDULE_TOLERANCE_K = 25.0  # measured column vs declared schedule: larger differences are an error
 KELVIN_OFFSET = 273.15
 
@@ -97,18 +96,7 @@ def validate_arrays(source: str, t, T, rho, strains: dict | None = None, expect_
         i = int(np.argmax(d <= 0)) + 1
         raise InputError(f"{source}: time_s[row {i + 1}]", float(t[i]),
                          f"time must increase strictly (previous row {float(t[i - 1])!r} s); non-monotonic time")
-    T = cols["temperature_K"]
-    if (T <= 0).any():
-        i = int(np.argmax(T <= 0))
-        raise InputError(f"{source}: temperature_K[row {i + 1}]", float(T[i]),
-                         "temperature must be > 0 K; looks like Celsius (K = degC + 273.15)")
-    if T[0] < CELSIUS_FIRST_K:
-        raise InputError(f"{source}: temperature_K[row 1]", float(T[0]),
-                         f"first temperature below {CELSIUS_FIRST_K:g} K looks like Celsius; give kelvin (K = degC + 273.15)")
-    if expect_sintering and T.max() < CELSIUS_MAX_K:
-        raise InputError(f"{source}: temperature_K", float(T.max()),
-                         f"maximum below {CELSIUS_MAX_K:g} K for a sintering run looks like Celsius; "
-                         "give kelvin (K = degC + 273.15)")
+    check_kelvin_series(f"{source}: temperature_K", cols["temperature_K"], sintering=expect_sintering)
     rho = cols["relative_density"]
     bad = (rho <= 0) | (rho >= 1)
     if bad.any():

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from jaxsinter.errors import InputError
-from jaxsinter.core.params import R_GAS
+from jaxsinter.core.params import log_delta_b_centred
 
 from . import effects as fx
 from .effects import Parameter  # noqa: F401  (the parameter type of every model parameter)
@@ -76,7 +76,7 @@ def effective_theta(master, t, T, p: dict, T_ref, effects, n_sub: int = N_SUB, s
 
     def rhs(T_lin, dTdt, y):
         Ts = sample_temperature(p, T_lin, dTdt, effects)
-        rate = jnp.exp(p["log_delta_ref"] + jnp.log(T_ref / Ts) - p["Q_b"] / R_GAS * (1.0 / Ts - 1.0 / T_ref))
+        rate = jnp.exp(log_delta_b_centred(Ts, p["log_delta_ref"], p["Q_b"], T_ref))
         rho = master_at_theta(master, y[0]) if needs_rho else None
         for e in rated:
             rate = rate * e.rate_factor(p, Ts, y[slot[e.name]] if e.name in slot else None, rho, T_ref)

@@ -31,26 +31,11 @@ DEFAULT_N_PARTICLES = 120  # fitter N when neither the config nor an old sample 
 
 
 def dist_from_dict(d: dict):
-    """SizeDistribution from a JSON description (kinds: lognormal, uniform, histogram, tabulated_cdf)."""
-    from jaxsinter.core.size_distribution import SizeDistribution
+    """SizeDistribution of a sample file's ``size_distribution`` (the one description schema,
+    :func:`jaxsinter.core.size_distribution.distribution_from_description`)."""
+    from jaxsinter.core.size_distribution import distribution_from_description
 
-    d = dict(d)
-    kind = d.pop("kind", None)
-    q = d.get("quantity", "diameter")
-    try:
-        if kind == "lognormal":
-            return SizeDistribution.lognormal(d["median_um"], d["sigma"], quantity=q, truncate_um=d.get("truncate_um"))
-        if kind == "uniform":
-            return SizeDistribution.uniform(d["low_um"], d["high_um"], quantity=q)
-        if kind == "histogram":
-            return SizeDistribution.histogram(d["edges_um"], d["weights"], basis=d.get("basis", "number"),
-                                              quantity=q, truncate_um=d.get("truncate_um"))
-        if kind == "tabulated_cdf":
-            return SizeDistribution.tabulated_cdf(d["sizes_um"], d["cdf"], basis=d.get("basis", "volume"),
-                                                  quantity=q, truncate_um=d.get("truncate_um"))
-    except KeyError as e:
-        raise InputError(f"size_distribution.{e.args[0]}", None, f"missing key for kind {kind!r}") from None
-    raise InputError("size_distribution.kind", kind, "use lognormal, uniform, histogram or tabulated_cdf")
+    return distribution_from_description(d, "size_distribution")
 
 
 def resolve_n_particles(n, meta: dict) -> int:
@@ -251,10 +236,10 @@ STEP_OPTION_KEYS = tuple(StepOptions._fields)
 
 def step_options_from_config(table: dict, field: str = "[simulation].step_options") -> StepOptions:
     """StepOptions from a TOML table; unknown keys raise InputError naming them."""
+    from jaxsinter.io.toml import check_keys
+
     table = dict(table or {})
-    for k in table:
-        if k not in STEP_OPTION_KEYS:
-            raise InputError(f"{field}.{k}", table[k], f"unknown step option; use {list(STEP_OPTION_KEYS)}")
+    check_keys(table, STEP_OPTION_KEYS, field, "step option")
     base = StepOptions()
     typed = {k: type(getattr(base, k))(v) for k, v in table.items()}
     return base._replace(**typed)

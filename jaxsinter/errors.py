@@ -11,6 +11,16 @@ class InputError(ValueError):
         super().__init__(f"{field} = {value!r}: {reason}")
 
 
+def check_keys(table, allowed, where: str, what: str = "key") -> None:
+    """InputError ``{where}.{key}`` for the first key of ``table`` not in ``allowed`` (a misspelt key
+    must never fall back silently to a default); ``what`` says what a key is in the message (e.g.
+    "key for kind 'lognormal'"). The one strict-key rule of every configuration and description."""
+    allowed = set(allowed)
+    for k in table:
+        if k not in allowed:
+            raise InputError(f"{where}.{k}" if where else str(k), table[k], f"unknown {what}; allowed: {sorted(allowed)}")
+
+
 class NeighborListError(RuntimeError):
     """The neighbour list could not hold every contact even after reallocation."""
 

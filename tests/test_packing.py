@@ -207,18 +207,18 @@ def test_bad_packing_input():
 def test_cli(tmp_path):
     cfg = tmp_path / "c.toml"
     cfg.write_text('kind = "regular"\nseed = 1\ndensity = 0.6\nn = 300\n'
-                   '[powder]\ntype = "uniform"\nlow_um = 15.0\nhigh_um = 25.0\n')
+                   '[powder]\nkind = "uniform"\nlow_um = 15.0\nhigh_um = 25.0\n')
     out = tmp_path / "p.h5"
     assert pack_main([str(cfg), "--out", str(out)]) == 0
     p = load_packing(out)
     assert p.n == 300 and abs(p.relative_density - 0.6) < 0.003
     cfg.write_text('kind = "regular"\nseed = 1\ndensity = 0.6\nn = 300\ncolour = "red"\n'
-                   '[powder]\ntype = "uniform"\nlow_um = 15.0\nhigh_um = 25.0\n')
+                   '[powder]\nkind = "uniform"\nlow_um = 15.0\nhigh_um = 25.0\n')
     with pytest.raises(InputError) as e:
         pack_main([str(cfg), "--out", str(out)])
     assert e.value.field == "colour"
     cfg.write_text('kind = "regular"\ndensity = 0.6\nn = 300\n'
-                   '[powder]\ntype = "uniform"\nlow_um = 15.0\nhigh_um = 25.0\nmedian_um = 3\n')
+                   '[powder]\nkind = "uniform"\nlow_um = 15.0\nhigh_um = 25.0\nmedian_um = 3\n')
     with pytest.raises(InputError) as e:
         pack_main([str(cfg), "--out", str(out)])
     assert e.value.field == "powder.median_um"

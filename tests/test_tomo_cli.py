@@ -48,14 +48,14 @@ def test_measured_powder_feeds_the_packer(tmp_path):
     stack, csv = tmp_path / "s.h5", tmp_path / "p.csv"
     assert main(["tomo", "render", str(RUN), "--voxel-um", "1.25", "--shape", "80,80,80", "--out", str(stack)]) == 0
     assert main(["tomo", "segment", str(stack), "--voxel-um", "1.25", "--out", str(csv)]) == 0
-    dist = distribution_from_table({"type": "measured", "particles_csv": str(csv)}, "powder")
+    dist = distribution_from_table({"kind": "measured", "particles_csv": str(csv)}, "powder")
     _, rho, info = measured_powder(csv)
     r = dist.sample_radii_m(20000, np.random.default_rng(0)) * 1e6
     assert abs(r.mean() / 10.04 - 1) < 0.02  # the run's mean radius is 10.04 µm
     assert 0.6 < rho < 0.64 and info["n_interior"] > 30
     with pytest.raises(Exception, match="density"):
         build_from_config({"kind": "regular", "density": "measured", "n": 10,
-                           "powder": {"type": "lognormal", "median_um": 20.0, "sigma": 0.1}})
+                           "powder": {"kind": "lognormal", "median_um": 20.0, "sigma": 0.1}})
 
 
 @pytest.mark.parametrize("argv, words", [

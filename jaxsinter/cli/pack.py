@@ -19,16 +19,18 @@ CONFIG.toml schema (sizes in µm; every key not listed is an error naming it):
     bt_additive_volume_fraction = 0.0
     lateral_size_um = 5.0     # mlcc: in-plane edge instead of n
 
-A distribution table:
+A distribution table (the schema of every size-distribution description, packing TOML and
+sample JSON alike: jaxsinter.core.size_distribution.DESCRIPTION_KEYS; the former key ``type`` and
+kind "cdf" are errors that name their replacement):
 
-    type = "lognormal"        # "lognormal" | "uniform" | "histogram" | "cdf" | "measured"
+    kind = "lognormal"        # "lognormal" | "uniform" | "histogram" | "tabulated_cdf" | "measured"
     quantity = "diameter"     # or "radius"
     median_um = 20.0          # lognormal, with sigma = 0.3
     low_um = 10.0             # uniform, with high_um
     edges_um = [...]          # histogram, with weights = [...] and basis = "number"|"volume"
-    sizes_um = [...]          # cdf, with cdf = [...] (fractions) and basis
-    truncate_um = [5.0, 63.0] # optional (lognormal, histogram, cdf)
-    particles_csv = "P.csv"   # type = "measured": radii of a `jaxsinter tomo segment` table (border-
+    sizes_um = [...]          # tabulated_cdf, with cdf = [...] (fractions) and basis
+    truncate_um = [5.0, 63.0] # optional (lognormal, histogram, tabulated_cdf)
+    particles_csv = "P.csv"   # kind = "measured": radii of a `jaxsinter tomo segment` table (border-
                               # corrected, jaxsinter.tomo.measure); top-level density = "measured"
                               # then takes the scan's solid fraction
 
@@ -38,24 +40,17 @@ centres_m (K, 3) and radii_m (K,) and the densities as attributes.
 from __future__ import annotations
 
 import argparse
-import tomllib
 
 import h5py
 import numpy as np
 
 from ..errors import InputError
 from ..io.packing_file import save_packing
+from ..io.toml import check_keys, read_toml
 from ..packing.generate import (DEFAULT_TARGET_OVERLAP_FRACTION, generate_mlcc_layer, generate_packing,
                       generate_porous_packing)
-from ..core.size_distribution import SizeDistribution
+from ..core.size_distribution import SizeDistribution, distribution_from_description
 
-_DIST_KEYS = {
-    "lognormal": {"type", "quantity", "median_um", "sigma", "truncate_um"},
-    "uniform": {"type", "quantity", "low_um", "high_um"},
-    "histogram": {"type", "quantity", "edges_um", "weights", "basis", "truncate_um"},
-    "cdf": {"type", "quantity", "sizes_um", "cdf", "basis", "truncate_um"},
-    "measured": {"type", "particles_csv"},
-}
 _COMMON = {"kind", "seed", "density", "overlap"}
 _TOP_KEYS = {
     "regular": _COMMON | {"n", "cell_size_um", "material", "powder"},
@@ -72,30 +67,14 @@ def _req(table, key, where):
 
 
 def distribution_from_table(table: dict, where: str) -> SizeDistribution:
-    """A :class:`SizeDistribution` from a TOML table (sizes in µm); ``where`` names it in errors."""
-    if not isinstance(table, dict):
-        raise InputError(where, table, "must be a table")
-    kind = _req(table, "type", where)
-    if kind not in _DIST_KEYS:
-        raise InputError(f"{where}.type", kind, f"must be one of {sorted(_DIST_KEYS)}")
-    for k in table:
-        if k not in _DIST_KEYS[kind]:
-            raise InputError(f"{where}.{k}", table[k], f"unknown key for type {kind!r}; "
-                             f"allowed: {sorted(_DIST_KEYS[kind])}")
-    if kind == "measured":  # a segmentation by `jaxsinter tomo segment` (border-corrected radii)
+    """A :class:`SizeDistribution` from a TOML table (sizes in µm; the schema of
+    :func:`~jaxsinter.core.size_distribution.distribution_from_description`, plus kind = "measured");
+    ``where`` names it in errors."""
+    if isinstance(table, dict) and table.get("kind") == "measured":  # a `jaxsinter tomo segment` table
+        check_keys(table, {"kind", "particles_csv"}, where, "key for kind 'measured'")
         from ..tomo.measure import measured_powder
         return measured_powder(_req(table, "particles_csv", where))[0]
-    q = table.get("quantity", "diameter")
-    tr = table.get("truncate_um")
-    if kind == "lognormal":
-        return SizeDistribution.lognormal(_req(table, "median_um", where), _req(table, "sigma", where), q, tr)
-    if kind == "uniform":
-        return SizeDistribution.uniform(_req(table, "low_um", where), _req(table, "high_um", where), q)
-    if kind == "histogram":
-        return SizeDistribution.histogram(_req(table, "edges_um", where), _req(table, "weights", where),
-                                          table.get("basis", "number"), q, tr)
-    return SizeDistribution.tabulated_cdf(_req(table, "sizes_um", where), _req(table, "cdf", where),
-                                          table.get("basis", "volume"), q, tr)
+    return distribution_from_description(table, where, extra_kinds=("measured",))
 
 
 def build_from_config(cfg: dict):
@@ -103,15 +82,13 @@ def build_from_config(cfg: dict):
     kind = _req(cfg, "kind", "")
     if kind not in _TOP_KEYS:
         raise InputError("kind", kind, f"must be one of {sorted(_TOP_KEYS)}")
-    for k in cfg:
-        if k not in _TOP_KEYS[kind]:
-            raise InputError(k, cfg[k], f"unknown key for kind {kind!r}; allowed: {sorted(_TOP_KEYS[kind])}")
+    check_keys(cfg, _TOP_KEYS[kind], "", f"key for kind {kind!r}")
     seed = cfg.get("seed", 0)
     density = _req(cfg, "density", "")
-    if density == "measured":  # the solid fraction of the segmented scan of [powder] type "measured"
+    if density == "measured":  # the solid fraction of the segmented scan of [powder] kind "measured"
         powder = cfg.get("powder", {})
-        if not (isinstance(powder, dict) and powder.get("type") == "measured"):
-            raise InputError("density", density, "'measured' needs [powder] type = \"measured\"")
+        if not (isinstance(powder, dict) and powder.get("kind") == "measured"):
+            raise InputError("density", density, "'measured' needs [powder] kind = \"measured\"")
         from ..tomo.measure import measured_powder
         density = measured_powder(_req(powder, "particles_csv", "powder"))[1]
     overlap = cfg.get("overlap", DEFAULT_TARGET_OVERLAP_FRACTION)
@@ -143,11 +120,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--out", required=True, help="output packing file (HDF5)")
     ap.add_argument("--dp3d", default=None, help="also write a dp3D coordinate file here")
     args = ap.parse_args(argv)
-    try:
-        with open(args.config, "rb") as fh:
-            cfg = tomllib.load(fh)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError(args.config, str(e), "not valid TOML") from None
+    cfg = read_toml(args.config)
     packing, report = build_from_config(cfg)
     save_packing(args.out, packing)
     if report is not None:

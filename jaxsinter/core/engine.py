@@ -44,7 +44,9 @@ from jax import lax
 
 from . import contact
 from . import rate_problem as rp
-from .params import R_GAS, SinterParams
+from .params import R_GAS, SinterParams, log_delta_b_centred
+from .particles import relative_density
+from .schedule import schedule_segment
 
 
 class StepOptions(NamedTuple):
@@ -115,26 +117,7 @@ class Aux(NamedTuple):
 def log_delta(T, params: SinterParams):
     """(M,M) ln Delta_b(T) of every material pair (ln m^6 J^-1 s^-1)."""
     p = params.pair
-    return p.log_delta_ref + jnp.log(params.T_ref / T) - p.Q_b / R_GAS * (1.0 / T - 1.0 / params.T_ref)
-
-
-def schedule_segment(t, sched_t, sched_T):
-    """(T, dT/dt, next breakpoint time) at time t for a piecewise-linear schedule."""
-    K = sched_t.shape[0]
-    k = jnp.clip(jnp.searchsorted(sched_t, t, side="right") - 1, 0, K - 2)
-    t0, t1 = sched_t[k], sched_t[k + 1]
-    T0, T1 = sched_T[k], sched_T[k + 1]
-    slope = jnp.where(t1 > t0, (T1 - T0) / jnp.where(t1 > t0, t1 - t0, 1.0), 0.0)  # padded copies: 0
-    beyond = t >= sched_t[-1]
-    slope = jnp.where(beyond, 0.0, slope)
-    T = jnp.where(beyond, sched_T[-1], T0 + slope * (t - t0))
-    t_next = jnp.where(beyond, jnp.inf, jnp.where(t1 > t, t1, jnp.inf))
-    return T, slope, t_next
-
-
-def relative_density(H, radii):
-    """Sum (4/3) pi R^3 / |det H|."""
-    return jnp.sum(4.0 / 3.0 * jnp.pi * radii**3) / jnp.abs(jnp.linalg.det(H))
+    return log_delta_b_centred(T, p.log_delta_ref, p.Q_b, params.T_ref)
 
 
 def upper_triangular_rate(D):

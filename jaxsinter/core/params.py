@@ -72,12 +72,12 @@ def delta_b(T_K, delta_D0b_m3_s, Q_b_J_mol, omega_m3):
 
 def delta_b_centred(T_K, log_delta_ref, Q_b_J_mol, T_ref_K):
     """Delta_b(T) = Delta_ref (T_ref/T) exp(-(Q_b/R_g)(1/T - 1/T_ref)) (m^6 J^-1 s^-1), any broadcast."""
-    T_K = jnp.asarray(T_K)
-    return jnp.exp(log_delta_ref + jnp.log(T_ref_K / T_K) - Q_b_J_mol / R_GAS * (1.0 / T_K - 1.0 / T_ref_K))
+    return jnp.exp(log_delta_b_centred(T_K, log_delta_ref, Q_b_J_mol, T_ref_K))
 
 
 def log_delta_b_centred(T_K, log_delta_ref, Q_b_J_mol, T_ref_K):
-    """ln Delta_b(T) of :func:`delta_b_centred`."""
+    """ln Delta_b(T) = ln Delta_ref + ln(T_ref/T) - (Q_b/R_g)(1/T - 1/T_ref) (ln m^6 J^-1 s^-1): the
+    Arrhenius law of every run and fit (engine, master curves), written only here."""
     T_K = jnp.asarray(T_K)
     return log_delta_ref + jnp.log(T_ref_K / T_K) - Q_b_J_mol / R_GAS * (1.0 / T_K - 1.0 / T_ref_K)
 
@@ -147,3 +147,4 @@ def params_from_materials(materials, T_ref_K: float, eta: float = 0.01, pair_ove
             table[k][i, j] = table[k][j, i] = float(v)
     return make_params(gamma_s=table["gamma_s"], log_delta_ref=table["log_delta_ref"], Q_b=table["Q_b"],
                        psi_rad=table["psi"], eta=table["eta"], T_ref_K=T_ref_K, n_materials=M, dtype=dtype)
+

@@ -8,11 +8,18 @@ from __future__ import annotations
 
 import dataclasses
 
+import jax.numpy as jnp
 import numpy as np
 
 from ..errors import InputError
 
 DEFAULT_MAX_OVERLAP_FRACTION = 0.2
+
+
+def relative_density(cell_m, radii_m):
+    """Sum (4/3) pi R^3 / |det H| (1): sphere volume over the volume of the cell H (m); jax-traceable.
+    The one definition of the packing's density (engine records, packings, the MLCC tracker)."""
+    return jnp.sum(4.0 / 3.0 * jnp.pi * jnp.asarray(radii_m) ** 3) / jnp.abs(jnp.linalg.det(jnp.asarray(cell_m)))
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +58,7 @@ class Packing:
     @property
     def relative_density(self) -> float:
         """Sum of sphere volumes over cell volume (dimensionless)."""
-        return float(np.sum(4.0 / 3.0 * np.pi * self.radii_m**3) / self.volume_m3)
+        return float(relative_density(self.cell_m, self.radii_m))
 
     def fractional_positions(self) -> np.ndarray:
         """(N, 3) fractional coordinates wrapped into [0, 1)."""

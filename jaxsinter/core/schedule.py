@@ -14,6 +14,24 @@ import numpy as np
 from ..errors import InputError
 
 CELSIUS_SUSPICION_K = 250.0  # a sintering temperature below this is almost surely Celsius
+CELSIUS_SINTERING_MAX_K = 400.0  # a sintering run whose maximum is below this (K) is almost surely Celsius
+
+
+def schedule_segment(t, sched_t, sched_T):
+    """(T (K), dT/dt (K/s), next breakpoint time (s)) at time t (s, scalar or array) of the
+    piecewise-linear schedule with breakpoints (sched_t, sched_T); T stays at its last value
+    beyond the last breakpoint, and repeated breakpoints (padding) have slope 0. The one T(t)
+    rule: the engine's steps, :meth:`Schedule.temperature` and the MLCC film model use it."""
+    K = sched_t.shape[0]
+    k = jnp.clip(jnp.searchsorted(sched_t, t, side="right") - 1, 0, K - 2)
+    t0, t1 = sched_t[k], sched_t[k + 1]
+    T0, T1 = sched_T[k], sched_T[k + 1]
+    slope = jnp.where(t1 > t0, (T1 - T0) / jnp.where(t1 > t0, t1 - t0, 1.0), 0.0)  # padded copies: 0
+    beyond = t >= sched_t[-1]
+    slope = jnp.where(beyond, 0.0, slope)
+    T = jnp.where(beyond, sched_T[-1], T0 + slope * (t - t0))
+    t_next = jnp.where(beyond, jnp.inf, jnp.where(t1 > t, t1, jnp.inf))
+    return T, slope, t_next
 
 
 @dataclasses.dataclass(frozen=True)
@@ -53,8 +71,10 @@ class Schedule:
         return float(self.times_s[-1])
 
     def temperature(self, t_s):
-        """T(t) in K (jax-traceable)."""
-        return jnp.interp(t_s, jnp.asarray(self.times_s), jnp.asarray(self.temperatures_K))
+        """T(t) in K at times t_s (s, from 0; jax-traceable), by :func:`schedule_segment`."""
+        if self.times_s.size == 1:
+            return jnp.full(jnp.shape(t_s), self.temperatures_K[0])
+        return schedule_segment(jnp.asarray(t_s), jnp.asarray(self.times_s), jnp.asarray(self.temperatures_K))[0]
 
     def as_arrays(self):
         return jnp.asarray(self.times_s), jnp.asarray(self.temperatures_K)
@@ -113,4 +133,22 @@ def check_kelvin(field: str, T) -> float:
     if T < CELSIUS_SUSPICION_K:
         raise InputError(field, T, f"temperature below {CELSIUS_SUSPICION_K} K looks like Celsius; "
                          "give kelvin (K = degC + 273.15)")
+    return T
+
+
+def check_kelvin_series(field: str, T, sintering: bool = True) -> np.ndarray:
+    """Reject a temperature history (K) that is not plausibly kelvin: a value <= 0 K, a first value
+    below CELSIUS_SUSPICION_K, or (``sintering``) a maximum below CELSIUS_SINTERING_MAX_K. The
+    same Celsius rule as :func:`check_kelvin`, for a column of values (rows counted from 1)."""
+    T = np.asarray(T, dtype=np.float64)
+    if (T <= 0).any():
+        i = int(np.argmax(T <= 0))
+        raise InputError(f"{field}[row {i + 1}]", float(T[i]),
+                         "temperature must be > 0 K; looks like Celsius (K = degC + 273.15)")
+    if T.size and T[0] < CELSIUS_SUSPICION_K:
+        raise InputError(f"{field}[row 1]", float(T[0]), f"first temperature below {CELSIUS_SUSPICION_K:g} K "
+                         "looks like Celsius; give kelvin (K = degC + 273.15)")
+    if sintering and T.size and T.max() < CELSIUS_SINTERING_MAX_K:
+        raise InputError(field, float(T.max()), f"maximum below {CELSIUS_SINTERING_MAX_K:g} K for a sintering run "
+                         "looks like Celsius; give kelvin (K = degC + 273.15)")
     return T

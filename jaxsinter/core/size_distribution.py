@@ -15,6 +15,10 @@ Every distribution says which size it describes: ``quantity`` is ``"radius"`` or
 ``numpy.random.Generator``, so the same generator state gives the same sizes.
 Internally every kind is a *number* CDF F(x) of the size x (volume-weighted inputs are
 converted, assuming a number density uniform in x inside each bin).
+
+A distribution is described in files (packing TOML tables, sample JSON) by one schema,
+:data:`DESCRIPTION_KEYS`, read by :func:`distribution_from_description`: ``kind`` (the constructor's
+name), ``quantity`` and the constructor's arguments.
 """
 from __future__ import annotations
 
@@ -23,7 +27,7 @@ import dataclasses
 import numpy as np
 from scipy import special
 
-from ..errors import InputError
+from ..errors import InputError, check_keys
 
 QUANTITIES = ("radius", "diameter")
 BASES = ("number", "volume")
@@ -281,3 +285,40 @@ def jamming_density_estimate(radii) -> float:
     """
     d, S = radius_polydispersity(radii)
     return float(0.634 + 0.0658 * d + 0.0857 * S * d**2)
+
+
+# kind -> (required keys, optional keys) of a distribution description; ``quantity`` is optional
+# in every kind (default "diameter"). The keys are the constructors' argument names.
+DESCRIPTION_KEYS = {
+    "lognormal": (("median_um", "sigma"), ("truncate_um",)),
+    "uniform": (("low_um", "high_um"), ()),
+    "histogram": (("edges_um", "weights"), ("basis", "truncate_um")),
+    "tabulated_cdf": (("sizes_um", "cdf"), ("basis", "truncate_um")),
+}
+_OLD_KINDS = {"cdf": "tabulated_cdf"}  # the packing TOML's former name of a kind
+
+
+def distribution_from_description(d, where: str = "size_distribution", extra_kinds=()) -> SizeDistribution:
+    """A :class:`SizeDistribution` from its description ``{"kind": ..., "quantity": ..., <arguments>}``
+    (sizes in µm; kinds and keys in :data:`DESCRIPTION_KEYS`); ``where`` names it in errors. Unknown
+    and missing keys are errors, and so is the former key ``type`` (now ``kind``)."""
+    if not isinstance(d, dict):
+        raise InputError(where, d, "must be a table with a 'kind'")
+    kinds = sorted(DESCRIPTION_KEYS) + sorted(extra_kinds)
+    if "type" in d:
+        kind = _OLD_KINDS.get(d["type"], d["type"])
+        raise InputError(f"{where}.type", d["type"], f"renamed: write kind = {kind!r} (kinds: {kinds})")
+    if "kind" not in d:
+        raise InputError(f"{where}.kind", None, f"missing required key (kinds: {kinds})")
+    kind = d["kind"]
+    if kind in _OLD_KINDS:
+        raise InputError(f"{where}.kind", kind, f"renamed: write kind = {_OLD_KINDS[kind]!r}")
+    if kind not in DESCRIPTION_KEYS:
+        raise InputError(f"{where}.kind", kind, f"must be one of {kinds}")
+    required, optional = DESCRIPTION_KEYS[kind]
+    check_keys(d, {"kind", "quantity", *required, *optional}, where, f"key for kind {kind!r}")
+    for k in required:
+        if k not in d:
+            raise InputError(f"{where}.{k}", None, f"missing required key for kind {kind!r}")
+    args = {k: d[k] for k in (*required, *optional) if k in d}
+    return getattr(SizeDistribution, kind)(**args, quantity=d.get("quantity", "diameter"))

@@ -37,7 +37,6 @@ Example (every table and key; unknown keys are errors)::
 from __future__ import annotations
 
 import dataclasses
-import tomllib
 from pathlib import Path
 
 from ..core import params as P
@@ -46,6 +45,7 @@ from ..errors import InputError
 from ..core.particles import Packing
 from ..core.schedule import Schedule, check_kelvin, from_segments
 from ..run.control import CellControl, StopCondition
+from .toml import check_keys, parse_toml
 
 PRESETS = {"Cu": P.COPPER, "Ni": P.NICKEL, "Al2O3": P.ALUMINA}
 
@@ -76,14 +76,8 @@ class RunConfig:
     raw: dict
 
 
-def _check_keys(table: dict, allowed: set, where: str):
-    for k in table:
-        if k not in allowed:
-            raise InputError(f"{where}.{k}", table[k], f"unknown key; allowed: {sorted(allowed)}")
-
-
 def _material(m: dict, k: int) -> P.Material:
-    _check_keys(m, _MATERIAL_KEYS, f"materials[{k}]")
+    check_keys(m, _MATERIAL_KEYS, f"materials[{k}]")
     if "preset" in m:
         if m["preset"] not in PRESETS:
             raise InputError(f"materials[{k}].preset", m["preset"], f"unknown preset; use one of {sorted(PRESETS)}")
@@ -129,15 +123,12 @@ def load_packing(table: dict, folder: Path) -> Packing:
 
 def parse_run_config(text: str, folder: Path = Path(".")) -> RunConfig:
     """Parse and validate a TOML run configuration (see module docstring)."""
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise InputError("config", str(e), "not valid TOML") from e
+    raw = parse_toml(text)
     for k in raw:
         if k not in _TABLES and k != "materials":
             raise InputError(k, raw[k], f"unknown table; allowed: {sorted(list(_TABLES) + ['materials'])}")
     for k, allowed in _TABLES.items():
-        _check_keys(raw.get(k, {}), allowed, k)
+        check_keys(raw.get(k, {}), allowed, k)
     if "packing" not in raw:
         raise InputError("packing", None, "missing table [packing]")
     packing = load_packing(raw["packing"], folder)

@@ -106,10 +106,51 @@ def _resizable(group: h5py.Group, name: str, shape: tuple[int, ...], dtype, chun
                                 chunks=(chunk_rows, *shape) if shape else (chunk_rows,))
 
 
-def _append(ds: h5py.Dataset, data: np.ndarray, start: int) -> None:
-    """Write ``data`` (rows along axis 0) at row ``start``, growing ``ds`` as needed."""
+def append_rows(group: h5py.Group, name: str, data, start: int | None = None) -> None:
+    """Write ``data`` (rows along axis 0) at row ``start`` (default: after the last row) of
+    ``group[name]``, growing it as needed; a missing dataset is created resizable along axis 0.
+    The one append rule of run files and sweep files."""
+    data = np.asarray(data)
+    if name not in group:
+        group.create_dataset(name, shape=(0, *data.shape[1:]), maxshape=(None, *data.shape[1:]), dtype=data.dtype,
+                             chunks=True)
+    ds = group[name]
+    start = ds.shape[0] if start is None else int(start)
     ds.resize(start + data.shape[0], axis=0)
     ds[start:start + data.shape[0]] = data
+
+
+def truncate_rows(group: h5py.Group, n: int, names=None) -> None:
+    """Drop the rows past ``n`` of the datasets ``names`` of ``group`` (default: all of them)."""
+    for name in list(group) if names is None else names:
+        if group[name].shape[0] > n:
+            group[name].resize(n, axis=0)
+
+
+def state_checkpoint_spec(n_particles: int) -> dict:
+    """Checkpoint spec (name -> (shape, dtype)) of an engine state of ``n_particles``: the one
+    checkpoint layout of run files and sweep files (fractional positions, cell m, time s, Theta
+    m^6/J, keys i * N + j of the pairs ever in contact)."""
+    return {"fractional_positions": ((n_particles, 3), "float64"), "cell_m": ((3, 3), "float64"),
+            "time_s": ((), "float64"), "theta": ((), "float64"), "ever_contact_keys": (VARIABLE, "int64")}
+
+
+def state_checkpoint(state, ever_keys) -> dict[str, np.ndarray]:
+    """The checkpoint (layout :func:`state_checkpoint_spec`) of an engine State and its contact keys."""
+    return {"fractional_positions": np.asarray(state.s, np.float64), "cell_m": np.asarray(state.H, np.float64),
+            "time_s": np.asarray(float(np.asarray(state.t))), "theta": np.asarray(float(np.asarray(state.theta))),
+            "ever_contact_keys": np.asarray(ever_keys, np.int64)}
+
+
+def state_from_checkpoint(ck: Mapping):
+    """(engine State, ever-contact keys) of a checkpoint written by :func:`state_checkpoint`."""
+    import jax.numpy as jnp
+
+    from ..core.engine import State
+
+    state = State(jnp.asarray(ck["fractional_positions"]), jnp.asarray(ck["cell_m"]), jnp.asarray(ck["time_s"]),
+                  jnp.asarray(ck["theta"]))
+    return state, np.asarray(ck["ever_contact_keys"], np.int64)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -215,18 +256,16 @@ class RunWriter:
         """Drop observable rows and partial frames written after the last complete frame."""
         frames = self.n_frames
         rows = int(self.file["trajectory/observable_rows"][frames - 1]) if frames else 0
-        for ds in self.file["observables"].values():
-            ds.resize(rows, axis=0)
+        truncate_rows(self.file["observables"], rows)
         self.file["observables"].attrs["n_rows"] = rows
-        for name in ("time_s", "positions_m", "cell_m", "observable_rows"):
-            self.file["trajectory"][name].resize(frames, axis=0)
+        truncate_rows(self.file["trajectory"], frames, ("time_s", "positions_m", "cell_m", "observable_rows"))
         for name, (shape, _) in self.spec.items():
             if shape is VARIABLE:
                 group = self.file["checkpoint"][name]
                 for key in [k for k in group if k != str(frames - 1)]:
                     del group[key]
             else:
-                self.file["checkpoint"][name].resize(frames, axis=0)
+                truncate_rows(self.file["checkpoint"], frames, (name,))
 
     # -- counters -------------------------------------------------------------------------------
 
@@ -254,7 +293,7 @@ class RunWriter:
             raise InputError("observables shapes", lengths, "must be 1-D arrays of equal length")
         start = self.n_rows
         for name, a in arrays.items():
-            _append(self.file["observables"][name], a, start)
+            append_rows(self.file["observables"], name, a, start)
         self.file["observables"].attrs["n_rows"] = start + first[0]
         self.flush()
 
@@ -275,12 +314,12 @@ class RunWriter:
         traj = self.file["trajectory"]
         for name, value in (("time_s", np.array([time_s])), ("positions_m", positions_m[None]),
                             ("cell_m", cell_m[None]), ("observable_rows", np.array([self.n_rows]))):
-            _append(traj[name], value, frame)
+            append_rows(traj, name, value, frame)
         for name, value in state.items():
             if self.spec[name][0] is VARIABLE:
                 self.file["checkpoint"][name].create_dataset(str(frame), data=value)
             else:
-                _append(self.file["checkpoint"][name], value[None], frame)
+                append_rows(self.file["checkpoint"], name, value[None], frame)
         self.file.flush()
         traj.attrs["n_frames"] = frame + 1
         self.file.flush()

@@ -9,12 +9,11 @@ from __future__ import annotations
 
 import dataclasses
 
-import jax.numpy as jnp
 import numpy as np
 
 from .config import RunConfig
 from ..core.engine import State
-from .hdf5 import VARIABLE, RunWriter
+from .hdf5 import RunWriter, state_checkpoint, state_checkpoint_spec, state_from_checkpoint
 from ..run.control import OBSERVABLE_UNITS, RunResult
 from ..run.simulate import simulate
 
@@ -29,8 +28,7 @@ def run_to_file(cfg: RunConfig, out_path, *, resume: bool = False, overwrite: bo
                 progress: bool = False) -> RunResult:
     """Simulate ``cfg`` and write ``out_path`` (see module docstring). Returns the RunResult."""
     N = cfg.packing.n
-    spec = {"fractional_positions": ((N, 3), "float64"), "cell_m": ((3, 3), "float64"),
-            "time_s": ((), "float64"), "theta": ((), "float64"), "ever_contact_keys": (VARIABLE, "int64")}
+    spec = state_checkpoint_spec(N)
     conf = _config_json(cfg)
     conf["options"]["dt_max_s"] = str(conf["options"]["dt_max_s"])
     writer = RunWriter(out_path, packing=cfg.packing, params=cfg.params, config=conf,
@@ -38,9 +36,7 @@ def run_to_file(cfg: RunConfig, out_path, *, resume: bool = False, overwrite: bo
     initial_state, ever = None, None
     ck = writer.last_checkpoint() if resume else None
     if ck is not None:
-        initial_state = State(jnp.asarray(ck["fractional_positions"]), jnp.asarray(ck["cell_m"]),
-                              jnp.asarray(ck["time_s"]), jnp.asarray(ck["theta"]))
-        ever = np.asarray(ck["ever_contact_keys"], np.int64)
+        initial_state, ever = state_from_checkpoint(ck)
     counter = {"chunks": 0}
 
     def on_chunk(b, rows, state, ever_keys):
@@ -64,6 +60,4 @@ def _frame(writer: RunWriter, state: State, ever_keys):
     H = np.asarray(state.H)
     if writer.n_frames and not float(state.t) > float(writer.file["trajectory/time_s"][writer.n_frames - 1]):
         return
-    writer.append_frame(float(state.t), s @ H.T, H, {
-        "fractional_positions": s, "cell_m": H, "time_s": np.asarray(float(state.t)),
-        "theta": np.asarray(float(state.theta)), "ever_contact_keys": np.asarray(ever_keys, np.int64)})
+    writer.append_frame(float(state.t), s @ H.T, H, state_checkpoint(state, ever_keys))

@@ -33,7 +33,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import InputError
-from ..core.particles import Packing
+from ..core.particles import Packing, relative_density
 
 
 @dataclasses.dataclass(frozen=True)
@@ -276,7 +276,7 @@ class DiscontinuityTracker:
         H = np.asarray(state.H, dtype=np.float64)
         x = np.asarray(state.s, dtype=np.float64) @ H.T
         d = discontinuity_from_arrays(x, self.radii[b], H, self.is_ni[b], **self.kw)
-        rho = float(np.sum(4.0 / 3.0 * np.pi * self.radii[b] ** 3) / abs(np.linalg.det(H)))
+        rho = float(relative_density(H, self.radii[b]))
         self._append(b, float(np.asarray(state.t)), d.discontinuity, rho)
         if self.chain is not None:
             self.chain(b, new_rows, state, ever_keys)

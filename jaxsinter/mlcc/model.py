@@ -170,7 +170,7 @@ class BTShrinkage:
         """eps_BT (log strain, negative = shrinkage) at the given times, from t = 0 of the schedule."""
         t = np.asarray(times_s, float)
         tf = np.linspace(0.0, schedule.duration_s, 20001)
-        T = np.interp(tf, schedule.times_s, schedule.temperatures_K)
+        T = np.asarray(schedule.temperature(tf))
         f = np.exp(-self.Q_J_mol / (R_GAS * T))
         th = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(tf))])
         return -self.eps_max * (1.0 - np.exp(-np.interp(t, tf, th) / self.theta_0))
@@ -343,7 +343,7 @@ def theta_ni_at_end(schedule: Schedule, model: MLCCModel = MLCCModel(), n: int =
     """Theta_Ni = int Delta_b^Ni(T(t)) dt over the schedule (m^6/J)."""
     ni = nickel(model.ni_delta_D0b)
     t = np.linspace(0, schedule.duration_s, n)
-    T = np.interp(t, schedule.times_s, schedule.temperatures_K)
+    T = np.asarray(schedule.temperature(t))
     return float(np.trapezoid(np.asarray(delta_b(T, ni.delta_D0b, ni.Q_b, ni.omega)), t))
 
 

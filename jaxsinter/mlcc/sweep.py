@@ -57,6 +57,7 @@ import time
 import numpy as np
 
 from ..errors import InputError
+from ..io.toml import check_tables, read_toml
 from .sweep_file import RESULT_NAMES, SweepFile, check_target
 
 DEFAULT_CONFIG = {
@@ -97,27 +98,14 @@ def load_config(path_or_dict=None) -> dict:
     if isinstance(path_or_dict, dict):
         user = path_or_dict
     else:
-        import tomllib
-
-        try:
-            with open(path_or_dict, "rb") as f:
-                user = tomllib.load(f)
-        except FileNotFoundError:
-            raise InputError("config", str(path_or_dict), "file not found") from None
-        except tomllib.TOMLDecodeError as e:
-            raise InputError("config", str(path_or_dict), f"not valid TOML: {e}") from None
-    allowed_model = set(_model_fields()) | MODEL_EXTRA
+        user = read_toml(path_or_dict, "config")
+    allowed = {sec: set(keys) for sec, keys in cfg.items()}
+    allowed["model"] = set(_model_fields()) | MODEL_EXTRA
+    check_tables(user, {sec: keys | {a for a, k in ALIASES.items() if k in keys} for sec, keys in allowed.items()},
+                 "config")
     for sec, vals in user.items():
-        if sec not in cfg:
-            raise InputError(f"config[{sec}]", sec, f"unknown section; use {sorted(cfg)}")
-        if not isinstance(vals, dict):
-            raise InputError(f"config[{sec}]", vals, "must be a table")
         for k, v in vals.items():
-            k = ALIASES.get(k, k)
-            ok = (k in allowed_model) if sec == "model" else (k in cfg[sec])
-            if not ok:
-                raise InputError(f"config[{sec}].{k}", v, "unknown key")
-            cfg[sec][k] = v
+            cfg[sec][ALIASES.get(k, k)] = v
     _additive_fractions(cfg)
     return cfg
 
@@ -382,7 +370,7 @@ def _run_sweep_batch(todo, runs: _SweepRuns, geometry, writer, track, progress, 
     sweep file, if any) and fill their entries of results, series and summary."""
     import jax.numpy as jnp
 
-    from ..core.engine import State
+    from ..io.hdf5 import state_from_checkpoint
     from ..run.control import StopCondition
     from ..run.simulate import simulate_batch
     from .discontinuity import DiscontinuityTracker
@@ -410,9 +398,7 @@ def _run_sweep_batch(todo, runs: _SweepRuns, geometry, writer, track, progress, 
     stops = [StopCondition(max_steps=max(1, runs.max_steps - n)) for n in steps_before]
     init = ever = None
     if any(ck is not None for ck in checkpoints):
-        init = [None if ck is None else State(jnp.asarray(ck.fractional_positions), jnp.asarray(ck.cell_m),
-                                              jnp.asarray(ck.time_s), jnp.asarray(ck.theta))
-                for ck in checkpoints]
+        init = [None if ck is None else state_from_checkpoint(dataclasses.asdict(ck))[0] for ck in checkpoints]
         ever = [None if ck is None else ck.ever_contact_keys for ck in checkpoints]
     res = simulate_batch(sel, [runs.params[b] for b in todo], [runs.scheds[b] for b in todo],
                          [runs.cells[b] for b in todo], stops, runs.options, dtype=jnp.float64,

@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
+from ..io.hdf5 import append_rows, state_checkpoint, state_checkpoint_spec, truncate_rows
 
 FORMAT = "jaxsinter-sweep-2"
 RESULT_NAMES = ("discontinuity", "final_density", "n_holes", "n_opened", "n_steps", "theta_ni")
@@ -65,23 +66,6 @@ def check_target(path, resume: bool, overwrite: bool) -> None:
     """An existing sweep file is continued (``resume``) or replaced (``overwrite``), never silently."""
     if Path(path).exists() and not (resume or overwrite):
         raise InputError("out", str(path), "sweep file exists; pass --resume to continue it or --overwrite")
-
-
-def _append(group, name, values):
-    values = np.asarray(values)
-    if name not in group:
-        group.create_dataset(name, data=values, maxshape=(None,) + values.shape[1:], chunks=True)
-        return
-    d = group[name]
-    n = d.shape[0]
-    d.resize(n + values.shape[0], axis=0)
-    d[n:] = values
-
-
-def _truncate(group, n):
-    for name in list(group):
-        if group[name].shape[0] > n:
-            group[name].resize(n, axis=0)
 
 
 class SweepFile:
@@ -146,8 +130,9 @@ class SweepFile:
         if "checkpoint" not in r:
             return None
         c = r["checkpoint"]
-        return Checkpoint(c["fractional_positions"][()], c["cell_m"][()], float(c["time_s"][()]),
-                          float(c["theta"][()]), c["ever_contact_keys"][()].astype(np.int64),
+        state = {name: c[name][()] for name in state_checkpoint_spec(0)}
+        return Checkpoint(state["fractional_positions"], state["cell_m"], float(state["time_s"]),
+                          float(state["theta"]), state["ever_contact_keys"].astype(np.int64),
                           int(c.attrs["n_steps"]), int(c.attrs["n_rows"]), int(c.attrs["n_chunk_rows"]))
 
     def prepare_resume(self, b: int, green: tuple[float, float, float]) -> Checkpoint | None:
@@ -161,11 +146,11 @@ class SweepFile:
                     del r[name]
             ch = r.create_group("chunks")
             for name, v in zip(("time_s", "discontinuity", "relative_density"), green):
-                _append(ch, name, [v])
+                append_rows(ch, name, [v])
         else:
             if "observables" in r:
-                _truncate(r["observables"], ck.n_rows)
-            _truncate(r["chunks"], ck.n_chunk_rows)
+                truncate_rows(r["observables"], ck.n_rows)
+            truncate_rows(r["chunks"], ck.n_chunk_rows)
         self.f.flush()
         return ck
 
@@ -200,17 +185,14 @@ class SweepFile:
         r = self.f["runs"][str(b)]
         obs = r.require_group("observables")
         for k, v in rows.items():
-            _append(obs, k, np.asarray(v))
+            append_rows(obs, k, np.asarray(v))
         ch = r["chunks"]
         for name, v in zip(("time_s", "discontinuity", "relative_density"), chunk_row):
-            _append(ch, name, [v])
+            append_rows(ch, name, [v])
         n_rows = obs["time_s"].shape[0]
         tmp = r.create_group("checkpoint_new")
-        tmp.create_dataset("fractional_positions", data=np.asarray(state.s, np.float64))
-        tmp.create_dataset("cell_m", data=np.asarray(state.H, np.float64))
-        tmp.create_dataset("time_s", data=float(np.asarray(state.t)))
-        tmp.create_dataset("theta", data=float(np.asarray(state.theta)))
-        tmp.create_dataset("ever_contact_keys", data=np.asarray(ever_keys, np.int64))
+        for name, value in state_checkpoint(state, ever_keys).items():
+            tmp.create_dataset(name, data=value)
         tmp.attrs["n_steps"] = int(n_steps_total)
         tmp.attrs["n_rows"] = int(n_rows)
         tmp.attrs["n_chunk_rows"] = int(ch["time_s"].shape[0])
@@ -225,7 +207,7 @@ class SweepFile:
         r = self.f["runs"][str(b)]
         obs = r.require_group("observables")
         for k, v in final_row.items():
-            _append(obs, k, np.asarray(v))
+            append_rows(obs, k, np.asarray(v))
         for k in RESULT_NAMES:
             r.attrs[k] = results[k]
         for name in ("hole_areas_m2", "final"):

@@ -9,10 +9,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..core import engine
 from ..core.engine import RunData, State, StepOptions
-from ..core.particles import Packing
+from ..core.particles import Packing, relative_density
 from ..core.rate_problem import VOIGT
+from ..core.schedule import schedule_segment
 from .control import RunResult, StopCondition
 from .health import StallCheck, StallDetector, check_chunk, limit_particles, limit_summary
 from .neighbours import coordination, ever_keys_of
@@ -135,7 +135,7 @@ def _progress(rows, stop, data):
     return float(np.clip(f, 0, 1))
 def _final_state_values(st: State, data: RunData):
     H = st.H
-    rho = engine.relative_density(H, data.radii)
+    rho = relative_density(H, data.radii)
     strain = jnp.log(jnp.linalg.norm(H, axis=0) / jnp.linalg.norm(data.H0, axis=0))
     return dict(time_s=st.t, theta=st.theta, relative_density=rho, strain_xx=strain[0], strain_yy=strain[1],
                 strain_zz=strain[2])
@@ -148,7 +148,7 @@ def _append_final(obs, st, data):
         if k in vals:
             out[k] = np.append(v, float(vals[k]))
         elif k == "temperature_K":
-            T, _, _ = engine.schedule_segment(st.t, data.sched_t, data.sched_T)
+            T, _, _ = schedule_segment(st.t, data.sched_t, data.sched_T)
             out[k] = np.append(v, float(T))
         else:
             out[k] = np.append(v, v[-1] if v.size else np.nan)
