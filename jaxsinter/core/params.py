@@ -70,6 +70,12 @@ def delta_b(T_K, delta_D0b_m3_s, Q_b_J_mol, omega_m3):
     return omega_m3 * delta_D0b_m3_s * jnp.exp(-Q_b_J_mol / (R_GAS * T_K)) / (K_BOLTZMANN * T_K)
 
 
+def delta_D0b_for(delta_ref, T_ref_K, Q_b_J_mol, omega_m3) -> float:
+    """delta_b D_0b (m^3/s) whose Delta_b(T_ref) (:func:`delta_b`) is ``delta_ref`` (m^6 J^-1 s^-1):
+    the prefactor of a Delta_ref given at T_ref_K (a calibration result, a pair value)."""
+    return float(delta_ref / delta_b(T_ref_K, 1.0, Q_b_J_mol, omega_m3))
+
+
 def delta_b_centred(T_K, log_delta_ref, Q_b_J_mol, T_ref_K):
     """Delta_b(T) = Delta_ref (T_ref/T) exp(-(Q_b/R_g)(1/T - 1/T_ref)) (m^6 J^-1 s^-1), any broadcast."""
     return jnp.exp(log_delta_b_centred(T_K, log_delta_ref, Q_b_J_mol, T_ref_K))
@@ -125,7 +131,8 @@ def params_from_materials(materials, T_ref_K: float, eta: float = 0.01, pair_ove
     Like pairs take the material's values. Unlike pairs (i != j) take the arithmetic mean
     of gamma_s and psi, the geometric mean of Delta_ref and the mean of Q_b, unless
     ``pair_overrides`` maps (i, j) to a dict of values for that pair (keys of
-    :class:`PairParams`, psi in rad, log_delta_ref in ln(m^6 J^-1 s^-1)).
+    :class:`PairParams`, psi in rad, log_delta_ref in ln(m^6 J^-1 s^-1); :func:`pair_values`
+    makes one from a pair's own values).
     """
     mats = list(materials)
     M = len(mats)
@@ -148,3 +155,31 @@ def params_from_materials(materials, T_ref_K: float, eta: float = 0.01, pair_ove
     return make_params(gamma_s=table["gamma_s"], log_delta_ref=table["log_delta_ref"], Q_b=table["Q_b"],
                        psi_rad=table["psi"], eta=table["eta"], T_ref_K=T_ref_K, n_materials=M, dtype=dtype)
 
+
+def pair_values(materials, i: int, j: int, T_ref_K: float, *, gamma_s=None, delta_D0b=None, delta_ref=None,
+                Q_b=None, psi_deg=None, field: str = "pair") -> dict:
+    """The ``pair_overrides`` entry of an unlike pair (i, j) given by its own values (SI; psi in
+    degrees): gamma_s (J/m^2), delta_b D_0b (m^3/s) or Delta_ref = Delta_b(T_ref) (m^6 J^-1 s^-1),
+    Q_b (J/mol), psi. A prefactor becomes Delta_b(T_ref) with the pair's Q_b (given, else the mean)
+    and the geometric mean of the two atomic volumes. Values not given keep the default rule."""
+    a, b = materials[i], materials[j]
+    given = dict(gamma_s=gamma_s, delta_D0b=delta_D0b, delta_ref=delta_ref, Q_b=Q_b, psi_deg=psi_deg)
+    for k, v in given.items():
+        if v is not None and not (np.isfinite(float(v)) and float(v) > 0):
+            raise InputError(f"{field}.{k}", v, "must be a finite value > 0")
+    if delta_D0b is not None and delta_ref is not None:
+        raise InputError(field, sorted(k for k, v in given.items() if v is not None),
+                         "give delta_D0b or delta_ref, not both")
+    out = {}
+    if gamma_s is not None:
+        out["gamma_s"] = float(gamma_s)
+    if psi_deg is not None:
+        out["psi"] = float(np.deg2rad(float(psi_deg)))
+    if Q_b is not None:
+        out["Q_b"] = float(Q_b)
+    Q = float(Q_b) if Q_b is not None else 0.5 * (a.Q_b + b.Q_b)
+    if delta_ref is not None:
+        out["log_delta_ref"] = float(np.log(float(delta_ref)))
+    elif delta_D0b is not None:
+        out["log_delta_ref"] = float(np.log(delta_b(T_ref_K, float(delta_D0b), Q, float(np.sqrt(a.omega * b.omega)))))
+    return out

@@ -11,6 +11,13 @@ Example (every table and key; unknown keys are errors)::
     preset = "Cu"                   # Cu, Ni or Al2O3 (docs/physics.md §1.1), or give every value:
     # name = "Cu"; gamma_s_J_m2 = 1.72; delta_D0b_m3_s = 5.12e-15; Q_b_kJ_mol = 105.0
     # psi_deg = 146.0; omega_m3 = 1.18e-29; density_kg_m3 = 8706.0
+    # delta_ref_m6_J_s = 2.4e-28    # Delta_b at [model] T_ref_K, instead of delta_D0b_m3_s
+    # calibration = "RESULT.json"   # Delta_ref and Q_b of `fitting calibrate` (mapped to this run's
+                                    # T_ref_K by the centred Arrhenius law); instead of both
+
+    [[pairs]]                       # optional: an unlike pair's own values (default: means, §1.1)
+    materials = [0, 1]              # material indices (or names) of the pair
+    # gamma_s_J_m2, delta_D0b_m3_s or delta_ref_m6_J_s, Q_b_kJ_mol, psi_deg: any of them
 
     [model]
     T_ref_K = 1373.15               # reference temperature of the centred Arrhenius law
@@ -39,6 +46,8 @@ from __future__ import annotations
 import dataclasses
 from pathlib import Path
 
+import numpy as np
+
 from ..core import params as P
 from ..core.engine import StepOptions
 from ..errors import InputError
@@ -59,7 +68,8 @@ _TABLES = {
                  "delta_floor_fraction", "regularisation"},
 }
 _MATERIAL_KEYS = {"preset", "name", "gamma_s_J_m2", "delta_D0b_m3_s", "Q_b_kJ_mol", "psi_deg", "omega_m3",
-                  "density_kg_m3"}
+                  "density_kg_m3", "delta_ref_m6_J_s", "calibration"}
+_PAIR_KEYS = {"materials", "gamma_s_J_m2", "delta_D0b_m3_s", "delta_ref_m6_J_s", "Q_b_kJ_mol", "psi_deg"}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -76,7 +86,7 @@ class RunConfig:
     raw: dict
 
 
-def _material(m: dict, k: int) -> P.Material:
+def _material(m: dict, k: int, T_ref_K: float, folder: Path) -> P.Material:
     check_keys(m, _MATERIAL_KEYS, f"materials[{k}]")
     if "preset" in m:
         if m["preset"] not in PRESETS:
@@ -84,10 +94,21 @@ def _material(m: dict, k: int) -> P.Material:
         base = PRESETS[m["preset"]]
     else:
         base = None
+    m = dict(m)
+    sources = [s for s in ("delta_D0b_m3_s", "delta_ref_m6_J_s", "calibration") if s in m]
+    if len(sources) > 1 or ("calibration" in m and "Q_b_kJ_mol" in m):
+        raise InputError(f"materials[{k}]", sources + ["Q_b_kJ_mol"] * ("Q_b_kJ_mol" in m and "calibration" in m),
+                         "give one of delta_D0b_m3_s, delta_ref_m6_J_s or calibration (which also sets Q_b)")
+    delta_ref = m.pop("delta_ref_m6_J_s", None)
+    if "calibration" in m:
+        delta_ref, Q_b = calibrated_delta_ref(folder / m.pop("calibration"), T_ref_K, f"materials[{k}].calibration")
+        m["Q_b_kJ_mol"] = Q_b / 1e3
     vals = {}
     for key, field, scale in (("gamma_s_J_m2", "gamma_s", 1.0), ("delta_D0b_m3_s", "delta_D0b", 1.0),
                               ("Q_b_kJ_mol", "Q_b", 1e3), ("psi_deg", "psi_deg", 1.0), ("omega_m3", "omega", 1.0),
                               ("density_kg_m3", "density_kg_m3", 1.0)):
+        if field == "delta_D0b" and delta_ref is not None:
+            continue  # from Delta_ref once Q_b and omega are known (below)
         if key in m:
             v = float(m[key])
             if not v > 0:
@@ -99,8 +120,55 @@ def _material(m: dict, k: int) -> P.Material:
             raise InputError(f"materials[{k}].{key}", None, "missing (give it or a preset)")
         else:
             vals[field] = 0.0
+    if delta_ref is not None:
+        if not float(delta_ref) > 0:
+            raise InputError(f"materials[{k}].delta_ref_m6_J_s", delta_ref, "must be > 0")
+        vals["delta_D0b"] = P.delta_D0b_for(float(delta_ref), T_ref_K, vals["Q_b"], vals["omega"])
     return P.Material(m.get("name", base.name if base else f"material{k}"), vals["gamma_s"], vals["delta_D0b"],
                       vals["Q_b"], vals["psi_deg"], vals["omega"], vals["density_kg_m3"])
+
+
+def calibrated_delta_ref(path: Path, T_ref_K: float, field: str = "calibration") -> tuple[float, float]:
+    """(Delta_b at T_ref_K (m^6 J^-1 s^-1), Q_b (J/mol)) of a ``fitting calibrate`` RESULT.json: its
+    fitted (or fixed) ln Delta_ref at its own T_ref_K, carried to T_ref_K by the centred Arrhenius law."""
+    import json
+
+    if not path.is_file():
+        raise InputError(field, str(path), "file not found")
+    try:
+        res = json.loads(path.read_text())
+        fitted = {n: v["value"] for n, v in res.get("parameters", {}).items() if isinstance(v, dict) and "value" in v}
+        values = {**res.get("fixed", {}), **fitted}
+        log_delta, Q_b, T_cal = float(values["log_delta_ref"]), float(values["Q_b"]), float(res["T_ref_K"])
+    except (ValueError, KeyError, TypeError, AttributeError) as e:
+        raise InputError(field, str(path), f"not a RESULT.json of `fitting calibrate` (no {e})") from None
+    return float(np.exp(P.log_delta_b_centred(T_ref_K, log_delta, Q_b, T_cal))), Q_b
+
+
+def _pair_overrides(tables, materials, T_ref_K: float) -> dict:
+    """pair_overrides of the [[pairs]] tables (each names two materials by index or name)."""
+    names = [mt.name for mt in materials]
+    out = {}
+    for n, tb in enumerate(tables or []):
+        where = f"pairs[{n}]"
+        check_keys(tb, _PAIR_KEYS, where)
+        ij = tb.get("materials")
+        if not (isinstance(ij, list) and len(ij) == 2):
+            raise InputError(f"{where}.materials", ij, "give the pair's two materials, e.g. [0, 1] or [\"Cu\", \"Ni\"]")
+        idx = []
+        for x in ij:
+            i = names.index(x) if isinstance(x, str) and x in names else x
+            if not (isinstance(i, int) and 0 <= i < len(materials)):
+                raise InputError(f"{where}.materials", ij, f"not a material index or name of {names}")
+            idx.append(i)
+        i, j = idx
+        if i == j:
+            raise InputError(f"{where}.materials", ij, "an unlike pair: give like-pair values in [[materials]]")
+        scale = {"gamma_s_J_m2": ("gamma_s", 1.0), "delta_D0b_m3_s": ("delta_D0b", 1.0),
+                 "delta_ref_m6_J_s": ("delta_ref", 1.0), "Q_b_kJ_mol": ("Q_b", 1e3), "psi_deg": ("psi_deg", 1.0)}
+        vals = {scale[k][0]: float(v) * scale[k][1] for k, v in tb.items() if k in scale}
+        out[(min(i, j), max(i, j))] = P.pair_values(materials, i, j, T_ref_K, field=where, **vals)
+    return out
 
 
 def load_packing(table: dict, folder: Path) -> Packing:
@@ -125,19 +193,13 @@ def parse_run_config(text: str, folder: Path = Path(".")) -> RunConfig:
     """Parse and validate a TOML run configuration (see module docstring)."""
     raw = parse_toml(text)
     for k in raw:
-        if k not in _TABLES and k != "materials":
-            raise InputError(k, raw[k], f"unknown table; allowed: {sorted(list(_TABLES) + ['materials'])}")
+        if k not in _TABLES and k not in ("materials", "pairs"):
+            raise InputError(k, raw[k], f"unknown table; allowed: {sorted(list(_TABLES) + ['materials', 'pairs'])}")
     for k, allowed in _TABLES.items():
         check_keys(raw.get(k, {}), allowed, k)
     if "packing" not in raw:
         raise InputError("packing", None, "missing table [packing]")
     packing = load_packing(raw["packing"], folder)
-    mats = raw.get("materials")
-    if not mats:
-        raise InputError("materials", mats, "give one [[materials]] table per material")
-    materials = [_material(m, k) for k, m in enumerate(mats)]
-    if len(materials) < int(packing.materials.max()) + 1:
-        raise InputError("materials", len(materials), f"the packing uses {int(packing.materials.max()) + 1} materials")
     model = raw.get("model", {})
     sched = raw.get("schedule")
     if not sched:
@@ -147,7 +209,14 @@ def parse_run_config(text: str, folder: Path = Path(".")) -> RunConfig:
     schedule = from_segments(sched["T_start_K"], sched.get("segments", []))
     T_ref = check_kelvin("model.T_ref_K", model.get("T_ref_K", float(schedule.temperatures_K.max())))
     eta = float(model.get("eta", 0.01))
-    params = P.params_from_materials(materials, T_ref_K=T_ref, eta=eta)
+    mats = raw.get("materials")
+    if not mats:
+        raise InputError("materials", mats, "give one [[materials]] table per material")
+    materials = [_material(m, k, T_ref, folder) for k, m in enumerate(mats)]
+    if len(materials) < int(packing.materials.max()) + 1:
+        raise InputError("materials", len(materials), f"the packing uses {int(packing.materials.max()) + 1} materials")
+    params = P.params_from_materials(materials, T_ref_K=T_ref, eta=eta,
+                                     pair_overrides=_pair_overrides(raw.get("pairs"), materials, T_ref))
     cell_t = raw.get("cell", {"mode": "free"})
     mode = cell_t.get("mode", "free")
     if mode == "free":
@@ -196,7 +265,11 @@ def run_config_from_dp3d(input_path, until: str | None = None, default_hold_s: f
     packing = read_coordinates(inp.coordinate_path)
     schedule = inp.schedule(default_hold_s)
     materials = inp.materials()
-    params = P.params_from_materials(materials, T_ref_K=float(schedule.temperatures_K.max()), eta=0.01)
+    T_ref = float(schedule.temperatures_K.max())
+    # the input's own unlike-pair values (gamma_s(i,j), DeltabD0b(i,j), Qb(i,j), chi(i,j)), not the means
+    overrides = {ab: P.pair_values(materials, *ab, T_ref, field=f"dp3D pair {ab}", **vals)
+                 for ab, vals in inp.unlike_pairs().items()}
+    params = P.params_from_materials(materials, T_ref_K=T_ref, eta=0.01, pair_overrides=overrides)
     ctrl, stress, rate = [], [], []
     for comp in ("xx", "yy", "zz", "yz", "xz", "xy"):
         if comp in inp.strain_rate_per_s:

@@ -444,6 +444,20 @@ class Dp3dInput:
                                 density_kg_m3=self._one("ro", self.density_kg_m3, m)))
         return out
 
+    def unlike_pairs(self) -> dict[tuple[int, int], dict]:
+        """{(a, b): values} of every unlike pair given in the file between materials of
+        :meth:`material_indices` (a < b their positions there): gamma_s (J/m^2), delta_D0b (m^3/s),
+        Q_b (J/mol), psi_deg, whichever the file gives (keyword arguments of params.pair_values)."""
+        pos = {m: a for a, m in enumerate(self.material_indices())}
+        out = {}
+        for name, table, scale in (("gamma_s", self.gamma_s_J_m2, 1.0), ("delta_D0b", self.delta_D0b_m3_s, 1.0),
+                                   ("Q_b", self.Q_b_J_mol, 1.0), ("psi_deg", self.psi_rad, 180.0 / math.pi)):
+            for (i, j), v in table.items():
+                if i != j and i in pos and j in pos:
+                    a, b = sorted((pos[i], pos[j]))
+                    out.setdefault((a, b), {})[name] = float(v) * scale
+        return out
+
     @staticmethod
     def _like(key: str, table: Mapping[tuple[int, int], float], m: int) -> float:
         if (m, m) not in table:
