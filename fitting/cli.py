@@ -7,7 +7,6 @@
 """
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import pathlib
@@ -15,6 +14,8 @@ import sys
 import time
 
 import jax
+
+from jaxsinter.errors import ArgumentParser, InputError
 
 # The bundled synthetic data: inside the package when installed from a wheel (setup.py copies the
 # repository's top-level data_synthetic/ there), else that top-level folder (checkout, editable install).
@@ -97,7 +98,7 @@ def cmd_demo(out_dir):
 
 def main(argv=None):
     jax.config.update("jax_enable_x64", True)
-    ap = argparse.ArgumentParser(prog="fitting", description="Calibrate jaxsinter on densification curves.")
+    ap = ArgumentParser(prog="fitting", description="Calibrate jaxsinter on densification curves.")
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("calibrate", help="fit ln Delta_ref, Q_b (...) on a sample's runs")
     c.add_argument("config")
@@ -117,8 +118,6 @@ def main(argv=None):
 
     add_discover_parser(sub)
     a = ap.parse_args(argv)
-    from jaxsinter.errors import InputError
-
     try:
         if a.cmd == "calibrate":
             cmd_calibrate(a.config, a.out, a.png)
@@ -130,7 +129,7 @@ def main(argv=None):
             cmd_discover(a.config, a.out, a.plot)
         elif a.cmd == "demo":
             cmd_demo(a.out)
-    except InputError as e:
+    except (InputError, OSError) as e:  # OSError: a file that cannot be read or written
         print(f"error: {e}", file=sys.stderr)
         return 2
     return 0

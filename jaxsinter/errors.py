@@ -1,4 +1,6 @@
-"""Exceptions raised on bad input. Every message names the field and the offending value."""
+"""Exceptions raised on bad input. Every message names the field and the offending value; every
+command line parses its arguments with :class:`ArgumentParser`, so a bad argument is one line too."""
+import argparse
 
 
 class InputError(ValueError):
@@ -19,6 +21,14 @@ def check_keys(table, allowed, where: str, what: str = "key") -> None:
     for k in table:
         if k not in allowed:
             raise InputError(f"{where}.{k}" if where else str(k), table[k], f"unknown {what}; allowed: {sorted(allowed)}")
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse's parser whose bad-argument error is one line on stderr (``error: PROG: message``)
+    and exit status 2, instead of the usage dump (argparse makes subcommand parsers of the same class)."""
+
+    def error(self, message):
+        self.exit(2, f"error: {self.prog}: {message}\n")
 
 
 class NeighborListError(RuntimeError):

@@ -6,11 +6,12 @@ ran on; compare ratios measured in one run only (these machines are shared and n
 """
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import platform
 import sys
+
+from ..errors import ArgumentParser
 
 
 def machine() -> dict:
@@ -24,7 +25,7 @@ def main(argv=None) -> int:
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    ap = argparse.ArgumentParser(prog="python -m jaxsinter.bench")
+    ap = ArgumentParser(prog="python -m jaxsinter.bench")
     ap.add_argument("which", choices=["engine", "packing", "sweep", "tomo"])
     ap.add_argument("--json", help="write the results to this JSON file")
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")

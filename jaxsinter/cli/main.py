@@ -1,8 +1,9 @@
 """Command line: ``jaxsinter simulate | plot | pack | sweep | sweep-plot | tomo``."""
 from __future__ import annotations
 
-import argparse
 import sys
+
+from ..errors import ArgumentParser, InputError
 
 
 def _enable_x64():
@@ -16,12 +17,12 @@ def _simulate(args) -> int:
     from ..io.run_file import run_to_file
 
     if (args.config is None) == (args.dp3d is None):
-        raise SystemExit("give either CONFIG.toml or --dp3d INPUT_FILE")
+        raise InputError("CONFIG.toml | --dp3d", [args.config, args.dp3d], "give either CONFIG.toml or --dp3d INPUT_FILE")
     if args.dp3d:
         cfg = run_config_from_dp3d(args.dp3d, until=args.until)
     else:
         if args.until:
-            raise SystemExit("--until is for dp3D inputs; put the stop condition in [stop] of the TOML")
+            raise InputError("--until", args.until, "is for dp3D inputs; put the stop condition in [stop] of the TOML")
         cfg = load_run_config(args.config)
     res = run_to_file(cfg, args.out, resume=args.resume, overwrite=args.overwrite, progress=not args.quiet)
     o = res.observables
@@ -39,13 +40,11 @@ def _plot(args) -> int:
 
 def main(argv=None) -> int:
     """Run one command; bad input (any subcommand) ends with one line on stderr and exit status 2."""
-    from ..errors import InputError
-
     argv = list(sys.argv[1:] if argv is None else argv)
     _enable_x64()
     try:
         return _dispatch(argv)
-    except (InputError, FileNotFoundError) as e:
+    except (InputError, OSError) as e:  # OSError: a file that cannot be read or written
         print(f"error: {e}", file=sys.stderr)
         return 2
 
@@ -63,7 +62,7 @@ def _dispatch(argv) -> int:
     if argv and argv[0] == "sweep":
         from .sweep import main as sweep_main
         return sweep_main(argv[1:])
-    ap = argparse.ArgumentParser(prog="jaxsinter", description=__doc__)
+    ap = ArgumentParser(prog="jaxsinter", description=__doc__)
     sub = ap.add_subparsers(dest="cmd", required=True)
     sp = sub.add_parser("simulate", help="run a sintering simulation, writing an HDF5 run file")
     sp.add_argument("config", nargs="?", help="TOML run configuration (see jaxsinter.io.config)")

@@ -39,12 +39,10 @@ centres_m (K, 3) and radii_m (K,) and the densities as attributes.
 """
 from __future__ import annotations
 
-import argparse
-
 import h5py
 import numpy as np
 
-from ..errors import InputError
+from ..errors import ArgumentParser, InputError
 from ..io.packing_file import save_packing
 from ..io.toml import check_keys, read_toml
 from ..packing.generate import (DEFAULT_TARGET_OVERLAP_FRACTION, generate_mlcc_layer, generate_packing,
@@ -115,7 +113,7 @@ def build_from_config(cfg: dict):
 
 def main(argv: list[str]) -> int:
     """Entry point of ``jaxsinter pack``; returns the exit status (0 on success)."""
-    ap = argparse.ArgumentParser(prog="jaxsinter pack", description="Build a particle packing from a TOML config.")
+    ap = ArgumentParser(prog="jaxsinter pack", description="Build a particle packing from a TOML config.")
     ap.add_argument("config", help="CONFIG.toml (schema: see jaxsinter.cli.pack)")
     ap.add_argument("--out", required=True, help="output packing file (HDF5)")
     ap.add_argument("--dp3d", default=None, help="also write a dp3D coordinate file here")

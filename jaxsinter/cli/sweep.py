@@ -8,14 +8,13 @@ variant group (mean +- std of the discontinuity). Exit status 0 on success, 2 on
 """
 from __future__ import annotations
 
-import argparse
 import sys
 
-from ..errors import InputError
+from ..errors import ArgumentParser, InputError
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="jaxsinter sweep", description="MLCC electrode sweep (batched variants).")
+def build_parser() -> ArgumentParser:
+    ap = ArgumentParser(prog="jaxsinter sweep", description="MLCC electrode sweep (batched variants).")
     ap.add_argument("config", help="base TOML config (sections packing, schedule, model, numerics)")
     ap.add_argument("--vary", action="append", default=[], metavar="NAME=V1,V2,...",
                     help="parameter to vary (repeatable), e.g. heating_rate=5,10,20,50 or bt_additive=0,0.1 "
@@ -51,7 +50,7 @@ def main(argv=None) -> int:
             x = "heating_rate" if "heating_rate" in vary else (list(vary)[0] if vary else None)
             if x is not None:
                 sweep.plot_sweep(res, args.plot, x=x)
-    except InputError as e:
+    except (InputError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for row in res.summary():
@@ -64,7 +63,7 @@ def main(argv=None) -> int:
 def plot_main(argv=None) -> int:
     """``jaxsinter sweep-plot A.h5 [B.h5 ...] --out FIG.png [--x heating_rate] [--group bt_additive]``:
     merge sweep files (:func:`jaxsinter.mlcc.sweep.merge_sweeps`), print mean +- std per group, plot."""
-    ap = argparse.ArgumentParser(prog="jaxsinter sweep-plot")
+    ap = ArgumentParser(prog="jaxsinter sweep-plot")
     ap.add_argument("files", nargs="+", help="sweep HDF5 files from `jaxsinter sweep`")
     ap.add_argument("--out", required=True, help="PNG to write")
     ap.add_argument("--x", default="heating_rate")

@@ -16,7 +16,6 @@ Bad input ends with one line naming it and exit status 2.
 """
 from __future__ import annotations
 
-import argparse
 import csv
 import json
 from pathlib import Path
@@ -24,13 +23,8 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from ..errors import InputError
+from ..errors import ArgumentParser, InputError
 from .io import check_voxel_um, read_particle_table, read_volume, write_particle_table, write_volume
-
-
-class _Parser(argparse.ArgumentParser):
-    def error(self, message):  # argparse's usage dump -> one line, exit status 2
-        self.exit(2, f"error: {self.prog}: {message}\n")
 
 
 def _floats(text, n, field):
@@ -193,8 +187,8 @@ def _analyse(a) -> int:
 
 def main(argv) -> int:
     """Entry point of ``jaxsinter tomo``; returns the exit status (InputError propagates to jaxsinter.cli.main)."""
-    ap = _Parser(prog="jaxsinter tomo", description="tomography: render, segment, track, analyse")
-    sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    ap = ArgumentParser(prog="jaxsinter tomo", description="tomography: render, segment, track, analyse")
+    sub = ap.add_subparsers(dest="cmd", required=True)
     p = sub.add_parser("render", help="synthetic tomogram of a packing or of a run-file frame")
     p.add_argument("source", metavar="PACK_OR_RUN.h5")
     p.add_argument("--voxel-um", type=float, required=True)
