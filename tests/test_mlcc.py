@@ -4,7 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from jaxsinter.mlcc.model import model as mlcc
+from jaxsinter.mlcc import model as mlcc
 from jaxsinter.errors import InputError
 from jaxsinter.core.params import NICKEL, R_GAS
 

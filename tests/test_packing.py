@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from jaxsinter.packing.generate import compaction
+from jaxsinter.packing import compaction
 from jaxsinter.errors import InputError
 from jaxsinter.io.packing_file import load_packing
 from jaxsinter.cli.pack import main as pack_main

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from jaxsinter.mlcc.model import sweep
+from jaxsinter.mlcc import sweep
 from jaxsinter.errors import InputError
 
 # A short run (80 steps from 1000 degC) of the default film (neck moments on, the sweep default):
@@ -120,7 +120,7 @@ SHARD_SCRIPT = """
 import json, sys, jax
 jax.config.update("jax_enable_x64", True)
 assert len(jax.devices()) == 2, jax.devices()
-from jaxsinter.mlcc.model import sweep
+from jaxsinter.mlcc import sweep
 cfg = sweep.load_config(json.loads(sys.argv[1]))
 vary = json.loads(sys.argv[2])
 a = sweep.run_sweep(cfg, vary, seeds=1, batch=True, shard=True)

@@ -21,7 +21,7 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-from jaxsinter.mlcc.model import model as mlcc  # noqa: E402
+from jaxsinter.mlcc import model as mlcc  # noqa: E402
 from jaxsinter.mlcc.discontinuity import DiscontinuityTracker, discontinuity  # noqa: E402
 from jaxsinter.core.engine import StepOptions  # noqa: E402
 from jaxsinter.io.packing_file import save_packing  # noqa: E402
