@@ -90,3 +90,51 @@ def test_bad_sample_args():
         d.sample(0, np.random.default_rng(0))
     with pytest.raises(InputError, match="rng"):
         d.sample(5, 3)
+
+
+def test_one_description_schema_for_packing_toml_and_sample_json():
+    """The packing TOML ([powder]) and the sample JSON (size_distribution) are read by one loader
+    with one key set; the packing TOML's former key ``type`` and kind ``cdf`` are errors naming
+    their replacement."""
+    from fitting.production import dist_from_dict
+    from jaxsinter.cli.pack import distribution_from_table
+    from jaxsinter.core.size_distribution import distribution_from_description
+
+    d = {"kind": "tabulated_cdf", "sizes_um": [10.0, 20.0, 30.0], "cdf": [0.0, 0.4, 1.0], "quantity": "radius"}
+    ref = SizeDistribution.tabulated_cdf([10.0, 20.0, 30.0], [0.0, 0.4, 1.0], "volume", "radius")
+    x = np.linspace(10.0, 30.0, 9)
+    for read in (lambda t: distribution_from_table(t, "powder"), dist_from_dict, distribution_from_description):
+        np.testing.assert_allclose(read(dict(d)).cdf(x), ref.cdf(x), rtol=0, atol=1e-15)
+    for bad, field, words in (({**d, "kind": "cdf"}, "powder.kind", "tabulated_cdf"),
+                              ({"type": "lognormal", "median_um": 20.0, "sigma": 0.3}, "powder.type", "kind = 'lognormal'"),
+                              ({"kind": "lognormal", "median_um": 20.0}, "powder.sigma", "missing"),
+                              ({"kind": "lognormal", "median_um": 20.0, "sigma": 0.3, "edges_um": [1]}, "powder.edges_um",
+                               "unknown key")):
+        with pytest.raises(InputError, match=words) as e:
+            distribution_from_table(bad, "powder")
+        assert e.value.field == field
+
+
+def test_schedule_temperature_is_the_engine_rule():
+    """Schedule.temperature (host) and schedule_segment (engine) are one rule: linear between
+    breakpoints, the last value beyond them; checked against numpy's interpolation."""
+    from jaxsinter.core.schedule import from_segments, schedule_segment
+
+    s = from_segments(700.0, [{"ramp_K_per_min": 10.0, "to_K": 1300.0}, {"hold_s": 600.0},
+                              {"ramp_K_per_min": 5.0, "to_K": 1100.0}])
+    t = np.concatenate([np.linspace(0.0, s.duration_s * 1.2, 501), s.times_s])
+    np.testing.assert_allclose(np.asarray(s.temperature(t)), np.interp(t, s.times_s, s.temperatures_K), rtol=1e-14)
+    T, slope, _ = schedule_segment(np.float64(100.0), np.asarray(s.times_s), np.asarray(s.temperatures_K))
+    assert float(T) == pytest.approx(700.0 + 100.0 / 6.0) and float(slope) == pytest.approx(10.0 / 60.0)
+
+
+def test_kelvin_series_rule():
+    from jaxsinter.core.schedule import check_kelvin_series
+
+    T = np.array([293.0, 600.0, 1300.0])
+    np.testing.assert_array_equal(check_kelvin_series("T", T), T)
+    for bad, field in ((T - 273.15, "T[row 1]"), (np.array([293.0, 350.0]), "T"), (np.array([300.0, -1.0]), "T[row 2]")):
+        with pytest.raises(InputError, match="Celsius") as e:
+            check_kelvin_series("T", bad)
+        assert e.value.field == field
+    check_kelvin_series("T", np.array([293.0, 350.0]), sintering=False)

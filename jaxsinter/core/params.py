@@ -18,7 +18,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, check_keys
 
 R_GAS = 8.314462618  # J mol^-1 K^-1
 K_BOLTZMANN = 1.380649e-23  # J K^-1
@@ -148,9 +148,8 @@ def params_from_materials(materials, T_ref_K: float, eta: float = 0.01, pair_ove
     E = np.full((M, M), float(eta))
     table = dict(gamma_s=g, log_delta_ref=L, Q_b=Q, psi=P, eta=E)
     for (i, j), vals in (pair_overrides or {}).items():
+        check_keys(vals, table, f"pair_overrides[{i},{j}]")
         for k, v in vals.items():
-            if k not in table:
-                raise InputError(f"pair_overrides[{i},{j}]", k, f"unknown key; use one of {sorted(table)}")
             table[k][i, j] = table[k][j, i] = float(v)
     return make_params(gamma_s=table["gamma_s"], log_delta_ref=table["log_delta_ref"], Q_b=table["Q_b"],
                        psi_rad=table["psi"], eta=table["eta"], T_ref_K=T_ref_K, n_materials=M, dtype=dtype)
