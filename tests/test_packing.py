@@ -204,7 +204,7 @@ def test_bad_packing_input():
         generate_packing(DIST, n=10, relative_density=0.6)  # cell smaller than twice the largest diameter
 
 
-def test_cli(tmp_path):
+def test_cli(tmp_path, capsys):
     cfg = tmp_path / "c.toml"
     cfg.write_text('kind = "regular"\nseed = 1\ndensity = 0.6\nn = 300\n'
                    '[powder]\nkind = "uniform"\nlow_um = 15.0\nhigh_um = 25.0\n')
@@ -212,6 +212,11 @@ def test_cli(tmp_path):
     assert pack_main([str(cfg), "--out", str(out)]) == 0
     p = load_packing(out)
     assert p.n == 300 and abs(p.relative_density - 0.6) < 0.003
+    # the progress bar counts the 10 compression stages and the final check (stderr); --quiet has none
+    err = capsys.readouterr().err
+    assert "packing N=300" in err and "11/11" in err, err[-300:]
+    assert pack_main([str(cfg), "--out", str(out), "--quiet"]) == 0
+    assert "packing N=" not in capsys.readouterr().err
     cfg.write_text('kind = "regular"\nseed = 1\ndensity = 0.6\nn = 300\ncolour = "red"\n'
                    '[powder]\nkind = "uniform"\nlow_um = 15.0\nhigh_um = 25.0\n')
     with pytest.raises(InputError) as e:

@@ -75,7 +75,7 @@ def distribution_from_table(table: dict, where: str) -> SizeDistribution:
     return distribution_from_description(table, where, extra_kinds=("measured",))
 
 
-def build_from_config(cfg: dict):
+def build_from_config(cfg: dict, progress: bool = False):
     """(Packing, report or None) from a parsed config dict (see the module docstring)."""
     kind = _req(cfg, "kind", "")
     if kind not in _TOP_KEYS:
@@ -93,14 +93,15 @@ def build_from_config(cfg: dict):
     if kind == "regular":
         return generate_packing(distribution_from_table(_req(cfg, "powder", ""), "powder"), n=cfg.get("n"),
                                 cell_size_um=cfg.get("cell_size_um"), relative_density=density, seed=seed,
-                                target_overlap_fraction=overlap, material_name=cfg.get("material", "Cu")), None
+                                target_overlap_fraction=overlap, material_name=cfg.get("material", "Cu"),
+                                progress=progress), None
     if kind == "porous":
         return generate_porous_packing(
             distribution_from_table(_req(cfg, "powder", ""), "powder"),
             distribution_from_table(_req(cfg, "former", ""), "former"),
             _req(cfg, "former_volume_fraction", ""), n_powder=cfg.get("n"), cell_size_um=cfg.get("cell_size_um"),
             relative_density=density, seed=seed, target_overlap_fraction=overlap,
-            material_name=cfg.get("material", "Cu"))
+            material_name=cfg.get("material", "Cu"), progress=progress)
     add = distribution_from_table(cfg["additive"], "additive") if "additive" in cfg else None
     return generate_mlcc_layer(
         distribution_from_table(_req(cfg, "ni", ""), "ni"), distribution_from_table(_req(cfg, "bt", ""), "bt"),
@@ -108,7 +109,7 @@ def build_from_config(cfg: dict):
         bt_thickness_um=cfg.get("bt_thickness_um"), bt_thickness_diameters=cfg.get("bt_thickness_diameters"),
         bt_additive_volume_fraction=cfg.get("bt_additive_volume_fraction", 0.0), additive_dist=add,
         lateral_size_um=cfg.get("lateral_size_um"), n=cfg.get("n"), relative_density=density, seed=seed,
-        target_overlap_fraction=overlap)
+        target_overlap_fraction=overlap, progress=progress)
 
 
 def main(argv: list[str]) -> int:
@@ -117,9 +118,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("config", help="CONFIG.toml (schema: see jaxsinter.cli.pack)")
     ap.add_argument("--out", required=True, help="output packing file (HDF5)")
     ap.add_argument("--dp3d", default=None, help="also write a dp3D coordinate file here")
+    ap.add_argument("--quiet", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
     cfg = read_toml(args.config)
-    packing, report = build_from_config(cfg)
+    packing, report = build_from_config(cfg, progress=not args.quiet)
     save_packing(args.out, packing)
     if report is not None:
         with h5py.File(args.out, "a") as f:

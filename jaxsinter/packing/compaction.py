@@ -297,7 +297,8 @@ def _mean_overlap_fraction(s, r, lengths):
     return float(rel.mean()) if rel.size else 0.0
 
 
-def compact(radii_m, cell_shape, s0, relative_density, target_overlap_fraction, initial_density, n_stages):
+def compact(radii_m, cell_shape, s0, relative_density, target_overlap_fraction, initial_density, n_stages,
+            progress: bool = False):
     """Compress spheres from fractional positions ``s0`` (N, 3) to ``relative_density``.
 
     ``cell_shape`` (3,) are the relative edge lengths (the cell is diag(c * cell_shape)).
@@ -306,7 +307,7 @@ def compact(radii_m, cell_shape, s0, relative_density, target_overlap_fraction, 
     position is rescaled until the mean contact overlap is within 10 % of the target (<= 3 times).
     Returns (fractional positions (N, 3), cell_m (3, 3), FIRE steps taken, list builds).
     Raises InputError (field "n") before any work when the cell is too small for minimum-image
-    pairs of the largest particles.
+    pairs of the largest particles. ``progress``: a progress bar over the stages (stderr).
     """
     radii_m = np.asarray(radii_m, dtype=np.float64)
     unit = float(radii_m.mean())  # length unit of the minimisation: the number-mean radius
@@ -330,10 +331,13 @@ def compact(radii_m, cell_shape, s0, relative_density, target_overlap_fraction, 
     s = np.mod(np.asarray(s0, np.float64), 1.0)
     well = float(target_overlap_fraction)
     phis = np.linspace(min(initial_density, relative_density), relative_density, max(int(n_stages), 1))
+    bar = _stage_bar(r.size, phis.size + 1, progress)
     for k, phi in enumerate(phis):
         last = k == phis.size - 1
         s = _relax(s, r, lengths_at(phi), well, STEPS_FINAL if last else STEPS_STAGE,
                    FTOL_FINAL if last else FTOL_STAGE, jnp.float32, run)
+        bar.update(1)
+        bar.set_postfix(density=f"{phi:.3f}", fire_steps=run.steps)
     target = float(target_overlap_fraction)
     for _ in range(3):
         mean_ov = _mean_overlap_fraction(s, r, final)
@@ -349,4 +353,13 @@ def compact(radii_m, cell_shape, s0, relative_density, target_overlap_fraction, 
     g = lambda v: jnp.asarray(v, high)  # noqa: E731
     if float(_max_force(g(s), pairs, g(final), g(r), g(well))) > FTOL_FINAL:
         s = _relax(s, r, final, well, STEPS_FINAL, FTOL_FINAL, high, run)
+    bar.update(1)
+    bar.close()
     return np.mod(s, 1.0), np.diag(final * unit), run.steps, run.builds
+
+
+def _stage_bar(n_particles: int, n_stages: int, progress: bool):
+    """tqdm bar over the compression stages (plus the final overlap and precision check)."""
+    from tqdm import tqdm
+
+    return tqdm(total=n_stages, unit="stage", desc=f"packing N={n_particles}", disable=not progress)

@@ -163,7 +163,7 @@ def generate_packing(dist: SizeDistribution, n: int | None = None, cell_size_um:
                      relative_density: float = 0.62, seed: int = 0,
                      target_overlap_fraction: float = DEFAULT_TARGET_OVERLAP_FRACTION,
                      material_name: str = "Cu", initial_density: float = DEFAULT_INITIAL_DENSITY,
-                     n_stages: int = DEFAULT_N_STAGES) -> Packing:
+                     n_stages: int = DEFAULT_N_STAGES, progress: bool = False) -> Packing:
     """A random packing in a periodic cubic cell at exactly ``relative_density``.
 
     Args:
@@ -177,6 +177,7 @@ def generate_packing(dist: SizeDistribution, n: int | None = None, cell_size_um:
       material_name: the single material's name (index 0).
       initial_density: density of the random start (default 0.3).
       n_stages: compression stages from ``initial_density`` to the target (default 10).
+      progress: show a progress bar over the compression stages.
     Returns:
       :class:`Packing` (SI) with max overlap < 0.2 of the smaller radius (validated).
     """
@@ -189,7 +190,7 @@ def generate_packing(dist: SizeDistribution, n: int | None = None, cell_size_um:
     radii = dist.sample_radii_m(n, rng)
     phi = _check_density(relative_density, radii)
     s0 = rng.random((n, 3))
-    s, cell, *_ = compact(radii, (1.0, 1.0, 1.0), s0, phi, f, initial_density, n_stages)
+    s, cell, *_ = compact(radii, (1.0, 1.0, 1.0), s0, phi, f, initial_density, n_stages, progress)
     return Packing(positions_m=s @ cell.T, radii_m=radii, cell_m=cell, materials=np.zeros(n, np.int32),
                    material_names=(str(material_name),)).validate(MAX_OVERLAP_FRACTION)
 
@@ -219,8 +220,8 @@ def generate_porous_packing(powder_dist: SizeDistribution, former_dist: SizeDist
                             former_volume_fraction: float, n_powder: int | None = None,
                             cell_size_um: float | None = None, relative_density: float = 0.62, seed: int = 0,
                             target_overlap_fraction: float = DEFAULT_TARGET_OVERLAP_FRACTION,
-                            material_name: str = "Cu", n_stages: int = DEFAULT_N_STAGES
-                            ) -> tuple[Packing, PorousReport]:
+                            material_name: str = "Cu", n_stages: int = DEFAULT_N_STAGES,
+                            progress: bool = False) -> tuple[Packing, PorousReport]:
     """Powder compacted with pore formers (e.g. NaCl), formers then removed (leached).
 
     Args:
@@ -229,6 +230,7 @@ def generate_porous_packing(powder_dist: SizeDistribution, former_dist: SizeDist
         The count of formers is the one whose total volume is closest to it.
       n_powder: number of powder particles, or ``cell_size_um`` (cube edge, µm).
       relative_density: of the green compact with the formers (metal + formers).
+      progress: show a progress bar over the compression stages.
     Returns:
       (metal-only :class:`Packing`, :class:`PorousReport`); the metal's relative density
       is total * (1 - achieved former fraction) exactly (sphere volumes).
@@ -264,7 +266,7 @@ def generate_porous_packing(powder_dist: SizeDistribution, former_dist: SizeDist
     mats = np.concatenate([np.zeros(n_p, np.int32), np.ones(r_f.size, np.int32)])
     phi = _check_density(relative_density, radii)
     s0 = rng.random((radii.size, 3))
-    s, cell, *_ = compact(radii, (1.0, 1.0, 1.0), s0, phi, ov, DEFAULT_INITIAL_DENSITY, n_stages)
+    s, cell, *_ = compact(radii, (1.0, 1.0, 1.0), s0, phi, ov, DEFAULT_INITIAL_DENSITY, n_stages, progress)
     pos = s @ cell.T
     full = Packing(pos, radii, cell, mats, (str(material_name), "former")).validate(MAX_OVERLAP_FRACTION)
     metal = Packing(pos[:n_p], r_p, cell, np.zeros(n_p, np.int32), (str(material_name),))
@@ -336,7 +338,7 @@ def generate_mlcc_layer(ni_dist: SizeDistribution, bt_dist: SizeDistribution,
                         lateral_size_um: float | None = None, n: int | None = None,
                         relative_density: float = 0.6, seed: int = 0,
                         target_overlap_fraction: float = DEFAULT_TARGET_OVERLAP_FRACTION,
-                        n_stages: int = DEFAULT_N_STAGES) -> tuple[Packing, MLCCReport]:
+                        n_stages: int = DEFAULT_N_STAGES, progress: bool = False) -> tuple[Packing, MLCCReport]:
     """One MLCC electrode: BT bottom half-layer | Ni layer | BT top half-layer, periodic in x, y, z.
 
     The z-periodic image is BT|Ni|BT: the two BaTiO3 half-layers (each bt_thickness / 2)
@@ -351,6 +353,7 @@ def generate_mlcc_layer(ni_dist: SizeDistribution, bt_dist: SizeDistribution,
         in [0, 0.5); ``additive_dist`` their size distribution (required if > 0).
       lateral_size_um: in-plane cell edge (µm), or ``n``: approximate total particle count.
       relative_density: of the whole cell (default 0.6), equal in both layers.
+      progress: show a progress bar over the compression stages.
     Returns:
       (:class:`Packing`, :class:`MLCCReport`).
     """
@@ -404,7 +407,8 @@ def generate_mlcc_layer(ni_dist: SizeDistribution, bt_dist: SizeDistribution,
     s0[:n_layer, 2] = z_lo + (z_hi - z_lo) * s0[:n_layer, 2]
     zb = rng.random(n_bt) * (1 - (z_hi - z_lo))  # BT in [z_hi, 1) U [0, z_lo), wrapped
     s0[n_layer:, 2] = np.mod(z_hi + zb, 1.0)
-    s, cell, *_ = compact(radii, (Lxy * 1e-6, Lxy * 1e-6, Lz), s0, phi, ov, DEFAULT_INITIAL_DENSITY, n_stages)
+    s, cell, *_ = compact(radii, (Lxy * 1e-6, Lxy * 1e-6, Lz), s0, phi, ov, DEFAULT_INITIAL_DENSITY, n_stages,
+                          progress)
     mats = np.concatenate([np.zeros(r_ni.size, np.int32), np.ones(r_add.size + n_bt, np.int32)])
     pos = s @ cell.T
     pk = Packing(pos, radii, cell, mats, ("Ni", "BaTiO3")).validate(MAX_OVERLAP_FRACTION)
