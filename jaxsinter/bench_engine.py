@@ -6,7 +6,13 @@
     (the dp3D packing tiled 1x, 2x2x2 and 4x4x4: the same local structure at every size);
 (c) one contact-force evaluation and one CG matrix-vector product against a plain jax-md
     soft-sphere force evaluation on an OrderedSparse neighbour list at the same N, as ratios;
-(d) peak resident memory (VmHWM) of the process.
+(d) peak resident memory (VmHWM) of the process;
+(e) steps, CG iterations per step and wall to density 0.70 for Cu powders of one median diameter
+    (30 µm) and N = 100, lognormal sigma 1.0 truncated at size ratios 1 (monodisperse), 2, 4, 8
+    (tests/test_size_ratio.py), with the explicit step (``linearly_implicit=False``: each pair's
+    floor on its own R*) and the default linearly implicit one;
+(f) the sub-micron alumina realisation of issue 16 (tests/data/alumina_lognormal_n120.h5) at
+    1773 K to density 0.95 at the default options.
 """
 from __future__ import annotations
 
@@ -93,6 +99,49 @@ def kernel_ratios(pk: Packing, dtype=jnp.float32) -> dict:
             "contact_force_over_jaxmd": t_cf / t_md, "cg_matvec_over_jaxmd": t_mv / t_md}
 
 
+def _wall_run(pk, pr, schedule, stop, opts) -> dict:
+    simulate(pk, pr, schedule, CellControl.free(), StopCondition(density=stop.density, max_steps=2), opts,
+             stall=None)  # compile this packing's chunk
+    t = time.perf_counter()
+    res = simulate(pk, pr, schedule, CellControl.free(), stop, opts)
+    wall = time.perf_counter() - t
+    o = res.observables
+    return {"steps": res.n_steps, "mean_cg_iterations": float(o["cg_iterations"][:-1].mean()), "wall_s": wall,
+            "final_density": float(o["relative_density"][-1]),
+            "step_limits": {f"{k[0]} {k[1]}": v for k, v in res.step_limits().items()}}
+
+
+def size_ratio_rows(ratios=(1, 2, 4, 8)) -> list:
+    """(e): rows per size ratio and step scheme (steps, CG iterations per step, warm wall)."""
+    from .packing import generate_packing
+    from .size_distribution import SizeDistribution
+
+    T = 1323.15
+    pr = P.params_from_materials([P.COPPER], T_ref_K=T, eta=0.01)
+    rows = []
+    for ratio in ratios:
+        dist = (SizeDistribution.uniform(30.0, 30.0) if ratio == 1 else
+                SizeDistribution.lognormal(30.0, 1.0, truncate_um=(30.0 / ratio**0.5, 30.0 * ratio**0.5)))
+        pk = generate_packing(dist, n=100, relative_density=0.62, seed=ratio)
+        for scheme, implicit in (("explicit, own R* floor", False), ("linearly implicit (default)", True)):
+            row = _wall_run(pk, pr, isothermal(T, 1e9), StopCondition(density=0.70),
+                            StepOptions(linearly_implicit=implicit))
+            rows.append({"size_ratio": ratio, "R_max_over_R_min": float(pk.radii_m.max() / pk.radii_m.min()),
+                         "scheme": scheme, **row})
+    return rows
+
+
+def alumina_row() -> dict:
+    """(f): the issue-16 alumina realisation to 0.95 at the defaults."""
+    from .io_packing import load_packing
+
+    path = Path(__file__).resolve().parents[1] / "tests" / "data" / "alumina_lognormal_n120.h5"
+    T = 1773.0
+    pr = P.params_from_materials([P.ALUMINA], T_ref_K=T, eta=0.01)
+    return {"packing": "tests/data/alumina_lognormal_n120.h5", "N": 120, "T_K": T,
+            **_wall_run(load_packing(path), pr, isothermal(T, 1e12), StopCondition(density=0.95), StepOptions())}
+
+
 def run(quick: bool = False) -> dict:
     from .io_dp3d import read_coordinates
 
@@ -133,5 +182,9 @@ def run(quick: bool = False) -> dict:
     # (c)
     out["kernels"] = [kernel_ratios(tile(pk, k), jnp.float32) for k in sizes] + \
                      [kernel_ratios(pk, jnp.float64)]
+    # (e), (f)
+    out["size_ratio_to_0.70"] = size_ratio_rows((1, 8) if quick else (1, 2, 4, 8))
+    if not quick:
+        out["alumina_n120_to_0.95"] = alumina_row()
     out["peak_rss_MB"] = peak_rss_mb()
     return out

@@ -3,12 +3,17 @@
 Time integration (docs/physics.md §2.3): at each step the rate problem of
 :mod:`jaxsinter.rate_problem` is solved for the velocities per unit reduced time
 Theta = int Delta_b^(00)(T(t)) dt (pair (0, 0) of the materials is the reference
-mechanism), then explicit Euler advances positions and cell by d Theta. The step is the
-largest that satisfies all of
+mechanism), then Euler advances positions and cell by d Theta. By default
+(``linearly_implicit``) the step is linearly implicit in the indentations (a W-method): each
+contact's normal coefficient is c_n + h max(0, c_n' d delta/dTheta + f_s') with the previous
+step's rates and h the step those rates allow (:func:`implicit_contacts`), which is the same SPD
+rate problem, one solve per step. The step is the largest that satisfies all of
 
 * geometry: every contact's indentation, and every approaching non-contact's gap, changes by
-  at most ``max_delta_fraction * max(|delta|, delta_floor_fraction * R*)`` (a receding
-  non-contact cannot form a contact within an explicit step, so it sets no limit), and no particle moves
+  at most ``max_delta_fraction * max(|delta|, delta_floor_fraction * R_f)`` (a receding
+  non-contact cannot form a contact within one step, so it sets no limit), R_f = max(R*, R_rep)
+  with R_rep the R* of the packing's volume-weighted mean radius (:func:`step_floor_radius`;
+  ``linearly_implicit=False``: the explicit scheme with R_f = R*), and no particle moves
   (non-affinely) more than a tenth of the neighbour-list skin;
 * Arrhenius: ln Delta_ref changes by at most ``max_dln_delta`` (Simpson quadrature of
   d Theta stays exact to ~1e-6) and ln(Delta_c / Delta_ref) of any other material pair
@@ -17,7 +22,26 @@ largest that satisfies all of
 
 With one Arrhenius mechanism every velocity is Delta_b(T) times a function of the
 configuration, so the path in Theta does not depend on the schedule (Master Sintering
-Curve), and this scheme keeps that property exactly: the schedule only maps Theta to t.
+Curve), and this scheme keeps that property exactly: the schedule only maps Theta to t (the
+implicit term uses h in Theta and rates per unit Theta).
+
+Why this step (measured; Cu, 1323 K, to density 0.70, lognormal sigma 1.0 about a 30 µm median
+truncated at size ratios 1-8, N = 100; notebooks/engine_checks/size_ratio_steps.py and
+tests/test_size_ratio.py). With the pair's own R* in the floor, steps grew with the spread of
+sizes: 832 steps monodisperse, 1 014 at ratio 4, 1 880 at ratio 8 (2.3x; at N = 400, sigma 0.35:
+1 175 monodisperse, 1 992 at ratio 4). The steps were set by necks near the floor (delta < 0.01 R*,
+new and young contacts: ``limit_excess`` median 0.05-0.2, i.e. not fast free necks but small
+allowed changes), at pairs of about the median R* (limiting R* / median R* 0.7-1.8), each held
+to its own relative accuracy although the density is carried by the volume-weighted sizes. With
+the floor on R_rep (the volume-weighted scale), ratio 8 takes 1 436 explicit steps and 1 404
+linearly implicit ones (1.7x the monodisperse count), and halving the step moves the density by
+1.2e-4 at every saved time. The floor is what sets the count; the implicit term keeps the wider
+floor stable where it matters: for a young free neck explicit Euler is stable only while
+|d delta| / delta < 2 / (2 ... 1.5), which a floor on R_rep allows for pairs with R* < R_rep / 20;
+the W-method has no such bound, for one extra contact-velocity gather per step (its rates are
+lagged, so no derivative flows through the implicit coefficient; a W-method with an approximate
+Jacobian stays first-order consistent). A monodisperse packing has R_rep = R* and the old
+floor.
 
 Contact rules (memoryless, geometric): a listed pair is a contact while delta > 0;
 its neck follows a^2 = 4 R* delta with the current delta, which includes the initial
@@ -54,6 +78,7 @@ class StepOptions(NamedTuple):
     neck_bending: bool = True  # neck bending / twisting moments (contact.py); act only with rotations
     max_delta_fraction: float = 0.05
     delta_floor_fraction: float = 0.01
+    linearly_implicit: bool = True  # W-method update of the indentations, packing-scale floor (docstring)
     cg_tol: float = 1e-6
     cg_maxiter: int = 2000
     cg_fixed_iterations: int = 0  # > 0: exactly this many CG iterations per step (batch-deterministic)
@@ -182,6 +207,39 @@ def make_step(opts: StepOptions):
         c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff,
                               opts.rotations and opts.neck_bending)
         L_ref = jnp.cbrt(volume)
+        floor_radius = step_floor_radius(c, data.radii, opts.linearly_implicit)
+        # limits that do not depend on the rates (known before the solve), in time
+        dlnD_dT = jnp.abs(pp.Q_b[0, 0] / (R_GAS * T**2) - 1.0 / T)
+        dln_ratio_dT = jnp.max(jnp.abs(pp.Q_b - pp.Q_b[0, 0])) / (R_GAS * T**2)
+        aslope = jnp.abs(slope)
+        dt_T1 = jnp.where(aslope * dlnD_dT > 0, opts.max_dln_delta / jnp.where(aslope * dlnD_dT > 0, aslope * dlnD_dT, 1.0), jnp.inf)
+        dt_T2 = jnp.where(aslope * dln_ratio_dT > 0,
+                          opts.max_dln_ratio / jnp.where(aslope * dln_ratio_dT > 0, aslope * dln_ratio_dT, 1.0), jnp.inf)
+        later = data.strain_rate_t > state.t
+        t_next_rate = jnp.min(jnp.where(later, data.strain_rate_t, jnp.inf))
+        t_next = jnp.minimum(t_next, t_next_rate)
+        dt_break = t_next - state.t
+        dt_stop = data.t_end - state.t
+        dt_other = jnp.min(jnp.stack([dt_T1, dt_T2, dt_break, dt_stop, jnp.asarray(opts.dt_max_s, dtype)]))
+
+        # Simpson quadrature of Delta_ref over a step of length tau (T linear within it)
+        def D_at(tau):
+            return jnp.exp(log_delta(T + slope * tau, params)[0, 0])
+
+        def simpson(tau):
+            return tau / 6.0 * (D_at(0.0) + 4.0 * D_at(0.5 * tau) + D_at(tau))
+
+        if opts.linearly_implicit:
+            # the step this state would take with the previous step's rates (the rates are lagged,
+            # the geometry is current); no derivative flows through the lagged rates
+            u_lag = jax.tree_util.tree_map(lax.stop_gradient, aux.u)
+            dd_lag = -jnp.sum(rp.contact_velocity(u_lag, c, L_ref, opts.rotations) * c.n, axis=0)
+            dtheta_lag = jnp.min(geometric_limits(dd_lag, c, floor_radius, opts.max_delta_fraction,
+                                                  opts.delta_floor_fraction))
+            dtheta_other = jnp.where(jnp.isfinite(dt_other), simpson(jnp.where(jnp.isfinite(dt_other), dt_other, 1.0)),
+                                     jnp.inf)
+            h = lax.stop_gradient(jnp.minimum(dtheta_lag, dtheta_other))
+            c = implicit_contacts(c, dd_lag, jnp.where(jnp.isfinite(h), h, 0.0), pair_coeff, data.materials)
         n_active = jnp.sum(c.active)
         eps = rp.regularisation(c, N, opts.regularisation)
         ones = jnp.ones(6, dtype)
@@ -200,10 +258,7 @@ def make_step(opts: StepOptions):
         # step length from geometry, in Theta
         g = rp.contact_velocity(u, c, L_ref, opts.rotations)
         ddelta = -jnp.sum(g * c.n, axis=0)
-        allowed = opts.max_delta_fraction * jnp.maximum(jnp.abs(c.delta), opts.delta_floor_fraction * c.R_star)
-        rate = jnp.where(c.valid & (c.active | (ddelta > 0)), jnp.abs(ddelta), 0.0)
-        safe_rate = jnp.where(rate > 0, rate, 1.0)
-        pair_limits = jnp.where(rate > 0, allowed / safe_rate, jnp.inf)
+        pair_limits = geometric_limits(ddelta, c, floor_radius, opts.max_delta_fraction, opts.delta_floor_fraction)
         k_pair = jnp.argmin(pair_limits)
         dtheta_pair = pair_limits[k_pair]
         # no particle moves (non-affinely) more than a tenth of the neighbour-list skin per step
@@ -214,25 +269,6 @@ def make_step(opts: StepOptions):
         dtheta_skin = jnp.where(speed > 0, 0.1 * data.skin / jnp.where(speed > 0, speed, 1.0), jnp.inf)
         dtheta_geo = jnp.minimum(dtheta_pair, dtheta_skin)
         dt_geo = jnp.where(jnp.isfinite(dtheta_geo), dtheta_geo / D_ref, jnp.inf)
-        # Arrhenius limits
-        dlnD_dT = jnp.abs(pp.Q_b[0, 0] / (R_GAS * T**2) - 1.0 / T)
-        dln_ratio_dT = jnp.max(jnp.abs(pp.Q_b - pp.Q_b[0, 0])) / (R_GAS * T**2)
-        aslope = jnp.abs(slope)
-        dt_T1 = jnp.where(aslope * dlnD_dT > 0, opts.max_dln_delta / jnp.where(aslope * dlnD_dT > 0, aslope * dlnD_dT, 1.0), jnp.inf)
-        dt_T2 = jnp.where(aslope * dln_ratio_dT > 0,
-                          opts.max_dln_ratio / jnp.where(aslope * dln_ratio_dT > 0, aslope * dln_ratio_dT, 1.0), jnp.inf)
-        later = data.strain_rate_t > state.t
-        t_next_rate = jnp.min(jnp.where(later, data.strain_rate_t, jnp.inf))
-        t_next = jnp.minimum(t_next, t_next_rate)
-        dt_break = t_next - state.t
-        dt_stop = data.t_end - state.t
-        # Simpson quadrature of Delta_ref over a step of length tau (T linear within it)
-        def D_at(tau):
-            return jnp.exp(log_delta(T + slope * tau, params)[0, 0])
-
-        def simpson(tau):
-            return tau / 6.0 * (D_at(0.0) + 4.0 * D_at(0.5 * tau) + D_at(tau))
-
         # the geometric step is a step in Theta; its duration solves simpson(dt) = dtheta_geo
         # (two fixed-point corrections of dt = dtheta / Delta_ref(T); ln Delta changes < 0.25)
         finite = jnp.isfinite(dt_geo)
@@ -302,6 +338,50 @@ def make_step(opts: StepOptions):
         return new_state, new_aux, record
 
     return step
+
+
+def step_floor_radius(c: rp.Contacts, radii, linearly_implicit: bool):
+    """(P,) radius (m) that sets each pair's indentation floor in :func:`geometric_limits`.
+
+    Explicit: the pair's own R*, so a young neck of a small pair (tiny delta, tiny R*) is held to
+    its own relative accuracy. Linearly implicit: max(R*, R_rep) with R_rep = sum R^4 / (2 sum R^3),
+    the R* of two particles of the packing's volume-weighted mean radius (equal to every pair's R*
+    in a monodisperse packing, so those runs keep their steps); the implicit update integrates the
+    small pairs stably within such a step.
+    """
+    if not linearly_implicit:
+        return c.R_star
+    R_rep = 0.5 * jnp.sum(radii**4) / jnp.sum(radii**3)
+    return jnp.maximum(c.R_star, R_rep)
+
+
+def geometric_limits(ddelta, c: rp.Contacts, floor_radius, max_fraction, floor_fraction):
+    """(P,) longest step (in Theta) each pair allows: |d delta| <= max_fraction * max(|delta|,
+    floor_fraction * floor_radius) for contacts and approaching non-contacts (ddelta > 0), inf otherwise."""
+    allowed = max_fraction * jnp.maximum(jnp.abs(c.delta), floor_fraction * floor_radius)
+    rate = jnp.where(c.valid & (c.active | (ddelta > 0)), jnp.abs(ddelta), 0.0)
+    safe_rate = jnp.where(rate > 0, rate, 1.0)
+    return jnp.where(rate > 0, allowed / safe_rate, jnp.inf)
+
+
+def implicit_contacts(c: rp.Contacts, ddelta, h, pair_coeff, materials) -> rp.Contacts:
+    """Contacts whose normal coefficient is that of a linearly implicit (W-method) Euler step of
+    length h (Theta) in the indentations: c_n_eff = c_n + h max(0, c_n' ddelta + f_s').
+
+    The normal balance c_n(delta) ddelta + f_s(delta) = N linearised about the current delta,
+    with the increment h ddelta_new, gives (c_n + h (c_n' ddelta + f_s')) ddelta_new + f_s = N:
+    the same SPD rate problem with c_n replaced. c_n ~ a^4 ~ delta^2 gives c_n' = 2 c_n / delta;
+    f_s' = -pi gamma_s sin(psi/2) 2 R* / a. ddelta: the lagged indentation rates (an approximate
+    Jacobian keeps a W-method first-order consistent); the clip at 0 keeps the operator SPD.
+    """
+    gamma_s, psi, _, _ = pair_coeff(materials[c.i], materials[c.j])
+    safe_delta = jnp.where(c.active, c.delta, 1.0)
+    a = contact.neck_radius(c.a_sq, c.active)
+    safe_a = jnp.where(c.active, a, 1.0)
+    dcn = 2.0 * c.c_n / safe_delta
+    dfs = -jnp.pi * gamma_s * jnp.sin(psi / 2.0) * 2.0 * c.R_star / safe_a
+    stiff = jnp.where(c.active, jnp.maximum(dcn * ddelta + dfs, 0.0), 0.0)
+    return c._replace(c_n=c.c_n + h * stiff)
 
 
 # What sets a step (record ``limit_kind``): codes and names, in the order of the step's limits.
