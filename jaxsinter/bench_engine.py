@@ -9,8 +9,8 @@
 (d) peak resident memory (VmHWM) of the process;
 (e) steps, CG iterations per step and wall to density 0.70 for Cu powders of one median diameter
     (30 µm) and N = 100, lognormal sigma 1.0 truncated at size ratios 1 (monodisperse), 2, 4, 8
-    (tests/test_size_ratio.py), with the explicit step (``linearly_implicit=False``: each pair's
-    floor on its own R*) and the default linearly implicit one;
+    (tests/test_size_ratio.py), with the former floor (``packing_floor=False``: each pair's
+    floor on its own R*) and the default one (on the packing's volume-weighted R*);
 (f) the sub-micron alumina realisation of issue 16 (tests/data/alumina_lognormal_n120.h5) at
     1773 K to density 0.95 at the default options.
 """
@@ -123,9 +123,9 @@ def size_ratio_rows(ratios=(1, 2, 4, 8)) -> list:
         dist = (SizeDistribution.uniform(30.0, 30.0) if ratio == 1 else
                 SizeDistribution.lognormal(30.0, 1.0, truncate_um=(30.0 / ratio**0.5, 30.0 * ratio**0.5)))
         pk = generate_packing(dist, n=100, relative_density=0.62, seed=ratio)
-        for scheme, implicit in (("explicit, own R* floor", False), ("linearly implicit (default)", True)):
+        for scheme, packing_floor in (("floor on own R* (former)", False), ("floor on packing R* (default)", True)):
             row = _wall_run(pk, pr, isothermal(T, 1e9), StopCondition(density=0.70),
-                            StepOptions(linearly_implicit=implicit))
+                            StepOptions(packing_floor=packing_floor))
             rows.append({"size_ratio": ratio, "R_max_over_R_min": float(pk.radii_m.max() / pk.radii_m.min()),
                          "scheme": scheme, **row})
     return rows

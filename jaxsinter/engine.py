@@ -3,17 +3,14 @@
 Time integration (docs/physics.md §2.3): at each step the rate problem of
 :mod:`jaxsinter.rate_problem` is solved for the velocities per unit reduced time
 Theta = int Delta_b^(00)(T(t)) dt (pair (0, 0) of the materials is the reference
-mechanism), then Euler advances positions and cell by d Theta. By default
-(``linearly_implicit``) the step is linearly implicit in the indentations (a W-method): each
-contact's normal coefficient is c_n + h max(0, c_n' d delta/dTheta + f_s') with the previous
-step's rates and h the step those rates allow (:func:`implicit_contacts`), which is the same SPD
-rate problem, one solve per step. The step is the largest that satisfies all of
+mechanism), then explicit Euler advances positions and cell by d Theta. The step is the
+largest that satisfies all of
 
 * geometry: every contact's indentation, and every approaching non-contact's gap, changes by
   at most ``max_delta_fraction * max(|delta|, delta_floor_fraction * R_f)`` (a receding
   non-contact cannot form a contact within one step, so it sets no limit), R_f = max(R*, R_rep)
   with R_rep the R* of the packing's volume-weighted mean radius (:func:`step_floor_radius`;
-  ``linearly_implicit=False``: the explicit scheme with R_f = R*), and no particle moves
+  ``packing_floor=False``: the former criterion, R_f = R*), and no particle moves
   (non-affinely) more than a tenth of the neighbour-list skin;
 * Arrhenius: ln Delta_ref changes by at most ``max_dln_delta`` (Simpson quadrature of
   d Theta stays exact to ~1e-6) and ln(Delta_c / Delta_ref) of any other material pair
@@ -22,26 +19,29 @@ rate problem, one solve per step. The step is the largest that satisfies all of
 
 With one Arrhenius mechanism every velocity is Delta_b(T) times a function of the
 configuration, so the path in Theta does not depend on the schedule (Master Sintering
-Curve), and this scheme keeps that property exactly: the schedule only maps Theta to t (the
-implicit term uses h in Theta and rates per unit Theta).
+Curve), and this scheme keeps that property exactly: the schedule only maps Theta to t.
 
 Why this step (measured; Cu, 1323 K, to density 0.70, lognormal sigma 1.0 about a 30 µm median
 truncated at size ratios 1-8, N = 100; notebooks/engine_checks/size_ratio_steps.py and
 tests/test_size_ratio.py). With the pair's own R* in the floor, steps grew with the spread of
 sizes: 832 steps monodisperse, 1 014 at ratio 4, 1 880 at ratio 8 (2.3x; at N = 400, sigma 0.35:
-1 175 monodisperse, 1 992 at ratio 4). The steps were set by necks near the floor (delta < 0.01 R*,
-new and young contacts: ``limit_excess`` median 0.05-0.2, i.e. not fast free necks but small
-allowed changes), at pairs of about the median R* (limiting R* / median R* 0.7-1.8), each held
-to its own relative accuracy although the density is carried by the volume-weighted sizes. With
-the floor on R_rep (the volume-weighted scale), ratio 8 takes 1 436 explicit steps and 1 404
-linearly implicit ones (1.7x the monodisperse count), and halving the step moves the density by
-1.2e-4 at every saved time. The floor is what sets the count; the implicit term keeps the wider
-floor stable where it matters: for a young free neck explicit Euler is stable only while
-|d delta| / delta < 2 / (2 ... 1.5), which a floor on R_rep allows for pairs with R* < R_rep / 20;
-the W-method has no such bound, for one extra contact-velocity gather per step (its rates are
-lagged, so no derivative flows through the implicit coefficient; a W-method with an approximate
-Jacobian stays first-order consistent). A monodisperse packing has R_rep = R* and the old
-floor.
+1 175 monodisperse, 1 992 at ratio 4). The steps were set by necks near the floor (new and young
+contacts; ``limit_excess`` median 0.05-0.2: not fast free necks but small allowed changes) of
+pairs of about the median R* (limiting R* / median R* 0.7-1.8), each held to its own relative
+accuracy although the density is carried by the volume-weighted sizes. With the floor on R_rep,
+ratio 8 takes 1 436 steps (1.7x monodisperse) and halving the step moves the density by 1.2e-4 at
+every saved time; a monodisperse packing has R_rep = R* and keeps its steps.
+
+Rejected, measured on the same ratio-8 run: a linearly implicit (W-method) Euler step in the
+indentations, c_n -> c_n + h max(0, c_n' d delta/dTheta + f_s') with c_n' = 2 c_n / delta and
+f_s' = -pi gamma_s sin(psi/2) 2 R* / a (the same SPD rate problem; rates and h lagged from the
+previous step, one solve per step). On top of the wider floor it saved 2 % of the steps (1 404),
+and the lag breaks exact derivatives: d rho / d ln Delta_ref from reverse mode differed from
+central differences by 4.5 % on the alumina packing of tests/test_engine_reverse.py (the
+implicit coefficient of the step that lands on the stop time carries h's dependence on the
+parameters, which a lagged, gradient-stopped h does not see). The explicit step needs no
+stability margin for it either: for a free neck d delta/dTheta = k / delta^2 decreases with
+delta, so an Euler step beyond the accuracy bound overshoots once and the next steps slow down.
 
 Contact rules (memoryless, geometric): a listed pair is a contact while delta > 0;
 its neck follows a^2 = 4 R* delta with the current delta, which includes the initial
@@ -78,7 +78,7 @@ class StepOptions(NamedTuple):
     neck_bending: bool = True  # neck bending / twisting moments (contact.py); act only with rotations
     max_delta_fraction: float = 0.05
     delta_floor_fraction: float = 0.01
-    linearly_implicit: bool = True  # W-method update of the indentations, packing-scale floor (docstring)
+    packing_floor: bool = True  # delta floor on max(R*, packing's volume-weighted R*), else on R* (docstring)
     cg_tol: float = 1e-6
     cg_maxiter: int = 2000
     cg_fixed_iterations: int = 0  # > 0: exactly this many CG iterations per step (batch-deterministic)
@@ -207,7 +207,7 @@ def make_step(opts: StepOptions):
         c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff,
                               opts.rotations and opts.neck_bending)
         L_ref = jnp.cbrt(volume)
-        floor_radius = step_floor_radius(c, data.radii, opts.linearly_implicit)
+        floor_radius = step_floor_radius(c, data.radii, opts.packing_floor)
         # limits that do not depend on the rates (known before the solve), in time
         dlnD_dT = jnp.abs(pp.Q_b[0, 0] / (R_GAS * T**2) - 1.0 / T)
         dln_ratio_dT = jnp.max(jnp.abs(pp.Q_b - pp.Q_b[0, 0])) / (R_GAS * T**2)
@@ -220,7 +220,6 @@ def make_step(opts: StepOptions):
         t_next = jnp.minimum(t_next, t_next_rate)
         dt_break = t_next - state.t
         dt_stop = data.t_end - state.t
-        dt_other = jnp.min(jnp.stack([dt_T1, dt_T2, dt_break, dt_stop, jnp.asarray(opts.dt_max_s, dtype)]))
 
         # Simpson quadrature of Delta_ref over a step of length tau (T linear within it)
         def D_at(tau):
@@ -229,17 +228,6 @@ def make_step(opts: StepOptions):
         def simpson(tau):
             return tau / 6.0 * (D_at(0.0) + 4.0 * D_at(0.5 * tau) + D_at(tau))
 
-        if opts.linearly_implicit:
-            # the step this state would take with the previous step's rates (the rates are lagged,
-            # the geometry is current); no derivative flows through the lagged rates
-            u_lag = jax.tree_util.tree_map(lax.stop_gradient, aux.u)
-            dd_lag = -jnp.sum(rp.contact_velocity(u_lag, c, L_ref, opts.rotations) * c.n, axis=0)
-            dtheta_lag = jnp.min(geometric_limits(dd_lag, c, floor_radius, opts.max_delta_fraction,
-                                                  opts.delta_floor_fraction))
-            dtheta_other = jnp.where(jnp.isfinite(dt_other), simpson(jnp.where(jnp.isfinite(dt_other), dt_other, 1.0)),
-                                     jnp.inf)
-            h = lax.stop_gradient(jnp.minimum(dtheta_lag, dtheta_other))
-            c = implicit_contacts(c, dd_lag, jnp.where(jnp.isfinite(h), h, 0.0), pair_coeff, data.materials)
         n_active = jnp.sum(c.active)
         eps = rp.regularisation(c, N, opts.regularisation)
         ones = jnp.ones(6, dtype)
@@ -340,16 +328,15 @@ def make_step(opts: StepOptions):
     return step
 
 
-def step_floor_radius(c: rp.Contacts, radii, linearly_implicit: bool):
+def step_floor_radius(c: rp.Contacts, radii, packing_floor: bool):
     """(P,) radius (m) that sets each pair's indentation floor in :func:`geometric_limits`.
 
-    Explicit: the pair's own R*, so a young neck of a small pair (tiny delta, tiny R*) is held to
-    its own relative accuracy. Linearly implicit: max(R*, R_rep) with R_rep = sum R^4 / (2 sum R^3),
-    the R* of two particles of the packing's volume-weighted mean radius (equal to every pair's R*
-    in a monodisperse packing, so those runs keep their steps); the implicit update integrates the
-    small pairs stably within such a step.
+    ``packing_floor``: max(R*, R_rep) with R_rep = sum R^4 / (2 sum R^3), the R* of two particles
+    of the packing's volume-weighted mean radius (equal to every pair's R* in a monodisperse
+    packing, so those runs keep their steps). Otherwise the pair's own R*, so that a young neck of
+    a small pair (tiny delta, tiny R*) is held to its own relative accuracy.
     """
-    if not linearly_implicit:
+    if not packing_floor:
         return c.R_star
     R_rep = 0.5 * jnp.sum(radii**4) / jnp.sum(radii**3)
     return jnp.maximum(c.R_star, R_rep)
@@ -362,26 +349,6 @@ def geometric_limits(ddelta, c: rp.Contacts, floor_radius, max_fraction, floor_f
     rate = jnp.where(c.valid & (c.active | (ddelta > 0)), jnp.abs(ddelta), 0.0)
     safe_rate = jnp.where(rate > 0, rate, 1.0)
     return jnp.where(rate > 0, allowed / safe_rate, jnp.inf)
-
-
-def implicit_contacts(c: rp.Contacts, ddelta, h, pair_coeff, materials) -> rp.Contacts:
-    """Contacts whose normal coefficient is that of a linearly implicit (W-method) Euler step of
-    length h (Theta) in the indentations: c_n_eff = c_n + h max(0, c_n' ddelta + f_s').
-
-    The normal balance c_n(delta) ddelta + f_s(delta) = N linearised about the current delta,
-    with the increment h ddelta_new, gives (c_n + h (c_n' ddelta + f_s')) ddelta_new + f_s = N:
-    the same SPD rate problem with c_n replaced. c_n ~ a^4 ~ delta^2 gives c_n' = 2 c_n / delta;
-    f_s' = -pi gamma_s sin(psi/2) 2 R* / a. ddelta: the lagged indentation rates (an approximate
-    Jacobian keeps a W-method first-order consistent); the clip at 0 keeps the operator SPD.
-    """
-    gamma_s, psi, _, _ = pair_coeff(materials[c.i], materials[c.j])
-    safe_delta = jnp.where(c.active, c.delta, 1.0)
-    a = contact.neck_radius(c.a_sq, c.active)
-    safe_a = jnp.where(c.active, a, 1.0)
-    dcn = 2.0 * c.c_n / safe_delta
-    dfs = -jnp.pi * gamma_s * jnp.sin(psi / 2.0) * 2.0 * c.R_star / safe_a
-    stiff = jnp.where(c.active, jnp.maximum(dcn * ddelta + dfs, 0.0), 0.0)
-    return c._replace(c_n=c.c_n + h * stiff)
 
 
 # What sets a step (record ``limit_kind``): codes and names, in the order of the step's limits.

@@ -64,17 +64,14 @@ def test_free_pair_matches_exact_solution(ratio):
     # so the 0.5 % bound on a allows 6 x 0.5 % in t (measured 0.5 %)
     assert np.abs(t_ex[keep] / t[keep] - 1).max() < 6 * 0.005
     # the step controller names the neck (pair 0-1) as what set each step, and its indentation
-    # rate is the free-pair rate divided by the linearly implicit factor 1 + h J / c_n (engine.
-    # implicit_contacts) once the neck is above the delta floor (below it, measured 5 at the first
-    # step): h J / c_n = (|d delta| / delta) (2 A + 1.5 B a) / (A + B a), between 1.5 and 2 times
-    # the step's fraction (0.005), up to the lag of the rates (measured 1.99); the last step may
-    # land on the end of the schedule
+    # rate is the free-pair rate (excess 1 up to the 1e-9 regularising drag) once the neck is
+    # above the delta floor (below it, measured 5 at the first step); the last step may land on
+    # the end of the schedule
     kind, excess = obs["limit_kind"][:-1][keep], obs["limit_excess"][:-1][keep]
     neck = kind == LIMIT_KINDS.index("neck")
     assert neck[:-1].all() and LIMIT_KINDS[int(kind[-1])] in ("neck", "breakpoint", "end")
     assert np.all(obs["limit_i"][:-1][keep][neck] == 0) and np.all(obs["limit_j"][:-1][keep][neck] == 1)
-    frac = 0.005
-    assert np.all((excess[neck] > 1 / (1 + 2.1 * frac)) & (excess[neck] < 1 / (1 + 1.4 * frac))), excess[neck]
+    np.testing.assert_allclose(excess[neck], 1.0, rtol=1e-6)
 
 
 def test_small_neck_exponent_is_one_sixth():

@@ -15,8 +15,8 @@ from jaxsinter.simulate import _DISPLACEMENT
 
 T_REF, T_RUN = 1773.0, 1750.0
 ALUMINA = Path(__file__).parent / "data" / "alumina_lognormal_n120.h5"
-STEPS, CHUNKS = 12, 2
-T_END = 1.5e-4  # s: inside the second chunk
+STEPS, CHUNKS = 6, 2
+T_END = 5.5e-5  # s: inside the second chunk (the 9th step starts at 5.1e-5 s, the 10th at 6.3e-5 s)
 
 
 @pytest.fixture(scope="module")
