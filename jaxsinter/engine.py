@@ -39,9 +39,10 @@ previous step, one solve per step). On top of the wider floor it saved 2 % of th
 and the lag breaks exact derivatives: d rho / d ln Delta_ref from reverse mode differed from
 central differences by 4.5 % on the alumina packing of tests/test_engine_reverse.py (the
 implicit coefficient of the step that lands on the stop time carries h's dependence on the
-parameters, which a lagged, gradient-stopped h does not see). The explicit step needs no
-stability margin for it either: for a free neck d delta/dTheta = k / delta^2 decreases with
-delta, so an Euler step beyond the accuracy bound overshoots once and the next steps slow down.
+parameters, which a lagged, gradient-stopped h does not see). Why the explicit step copes with
+the wider floor (an argument; the must-show is the step-halving test): a free neck's
+d delta/dTheta = k / delta^2 falls as delta grows, so a step past the accuracy bound overshoots
+and the following steps grow the neck more slowly, without a change of sign.
 
 Contact rules (memoryless, geometric): a listed pair is a contact while delta > 0;
 its neck follows a^2 = 4 R* delta with the current delta, which includes the initial
