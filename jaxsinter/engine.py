@@ -209,7 +209,7 @@ def make_step(opts: StepOptions):
                               opts.rotations and opts.neck_bending)
         L_ref = jnp.cbrt(volume)
         floor_radius = step_floor_radius(c, data.radii, opts.packing_floor)
-        # limits that do not depend on the rates (known before the solve), in time
+        # Arrhenius, breakpoint and end-time limits (in time; they do not depend on the rates)
         dlnD_dT = jnp.abs(pp.Q_b[0, 0] / (R_GAS * T**2) - 1.0 / T)
         dln_ratio_dT = jnp.max(jnp.abs(pp.Q_b - pp.Q_b[0, 0])) / (R_GAS * T**2)
         aslope = jnp.abs(slope)
