@@ -29,8 +29,9 @@ sizes: 832 steps monodisperse, 1 014 at ratio 4, 1 880 at ratio 8 (2.3x; at N = 
 contacts; ``limit_excess`` median 0.05-0.2: not fast free necks but small allowed changes) of
 pairs of about the median R* (limiting R* / median R* 0.7-1.8), each held to its own relative
 accuracy although the density is carried by the volume-weighted sizes. With the floor on R_rep,
-ratio 8 takes 1 436 steps (1.7x monodisperse) and halving the step moves the density by 1.2e-4 at
-every saved time; a monodisperse packing has R_rep = R* and keeps its steps.
+ratio 8 takes 1 436 steps (1.7x monodisperse) and halving the step moves the density by less than
+1e-3 at every saved time and ratio (tests/test_size_ratio.py; 1.2e-4 at ratio 8 against a halved
+run of the W-method below); a monodisperse packing has R_rep = R* and keeps its steps.
 
 Rejected, measured on the same ratio-8 run: a linearly implicit (W-method) Euler step in the
 indentations, c_n -> c_n + h max(0, c_n' d delta/dTheta + f_s') with c_n' = 2 c_n / delta and
