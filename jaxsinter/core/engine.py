@@ -7,8 +7,10 @@ mechanism), then explicit Euler advances positions and cell by d Theta. The step
 largest that satisfies all of
 
 * geometry: every contact's indentation, and every approaching non-contact's gap, changes by
-  at most ``max_delta_fraction * max(|delta|, delta_floor_fraction * R*)`` (a receding
-  non-contact cannot form a contact within an explicit step, so it sets no limit), and no particle moves
+  at most ``max_delta_fraction * max(|delta|, delta_floor_fraction * R_f)`` (a receding
+  non-contact cannot form a contact within one step, so it sets no limit), R_f = max(R*, R_rep)
+  with R_rep the R* of the packing's volume-weighted mean radius (:func:`step_floor_radius`;
+  ``packing_floor=False``: the former criterion, R_f = R*), and no particle moves
   (non-affinely) more than a tenth of the neighbour-list skin;
 * Arrhenius: ln Delta_ref changes by at most ``max_dln_delta`` (Simpson quadrature of
   d Theta stays exact to ~1e-6) and ln(Delta_c / Delta_ref) of any other material pair
@@ -18,6 +20,30 @@ largest that satisfies all of
 With one Arrhenius mechanism every velocity is Delta_b(T) times a function of the
 configuration, so the path in Theta does not depend on the schedule (Master Sintering
 Curve), and this scheme keeps that property exactly: the schedule only maps Theta to t.
+
+Why this step (measured; Cu, 1323 K, to density 0.70, lognormal sigma 1.0 about a 30 µm median
+truncated at size ratios 1-8, N = 100; notebooks/engine_checks/size_ratio_steps.py and
+tests/test_size_ratio.py). With the pair's own R* in the floor, steps grew with the spread of
+sizes: 832 steps monodisperse, 1 014 at ratio 4, 1 880 at ratio 8 (2.3x; at N = 400, sigma 0.35:
+1 175 monodisperse, 1 992 at ratio 4). The steps were set by necks near the floor (new and young
+contacts; ``limit_excess`` median 0.05-0.2: not fast free necks but small allowed changes) of
+pairs of about the median R* (limiting R* / median R* 0.7-1.8), each held to its own relative
+accuracy although the density is carried by the volume-weighted sizes. With the floor on R_rep,
+ratio 8 takes 1 436 steps (1.7x monodisperse) and halving the step moves the density by less than
+1e-3 at every saved time and ratio (tests/test_size_ratio.py; 1.2e-4 at ratio 8 against a halved
+run of the W-method below); a monodisperse packing has R_rep = R* and keeps its steps.
+
+Rejected, measured on the same ratio-8 run: a linearly implicit (W-method) Euler step in the
+indentations, c_n -> c_n + h max(0, c_n' d delta/dTheta + f_s') with c_n' = 2 c_n / delta and
+f_s' = -pi gamma_s sin(psi/2) 2 R* / a (the same SPD rate problem; rates and h lagged from the
+previous step, one solve per step). On top of the wider floor it saved 2 % of the steps (1 404),
+and the lag breaks exact derivatives: d rho / d ln Delta_ref from reverse mode differed from
+central differences by 4.5 % on the alumina packing of tests/test_engine_reverse.py (the
+implicit coefficient of the step that lands on the stop time carries h's dependence on the
+parameters, which a lagged, gradient-stopped h does not see). Why the explicit step copes with
+the wider floor (an argument; the must-show is the step-halving test): a free neck's
+d delta/dTheta = k / delta^2 falls as delta grows, so a step past the accuracy bound overshoots
+and the following steps grow the neck more slowly, without a change of sign.
 
 Contact rules (memoryless, geometric): a listed pair is a contact while delta > 0;
 its neck follows a^2 = 4 R* delta with the current delta, which includes the initial
@@ -56,6 +82,7 @@ class StepOptions(NamedTuple):
     neck_bending: bool = True  # neck bending / twisting moments (contact.py); act only with rotations
     max_delta_fraction: float = 0.05
     delta_floor_fraction: float = 0.01
+    packing_floor: bool = True  # delta floor on max(R*, packing's volume-weighted R*), else on R* (docstring)
     cg_tol: float = 1e-6
     cg_maxiter: int = 2000
     cg_fixed_iterations: int = 0  # > 0: exactly this many CG iterations per step (batch-deterministic)
@@ -165,6 +192,27 @@ def make_step(opts: StepOptions):
         c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff,
                               opts.rotations and opts.neck_bending)
         L_ref = jnp.cbrt(volume)
+        floor_radius = step_floor_radius(c, data.radii, opts.packing_floor)
+        # Arrhenius, breakpoint and end-time limits (in time; they do not depend on the rates)
+        dlnD_dT = jnp.abs(pp.Q_b[0, 0] / (R_GAS * T**2) - 1.0 / T)
+        dln_ratio_dT = jnp.max(jnp.abs(pp.Q_b - pp.Q_b[0, 0])) / (R_GAS * T**2)
+        aslope = jnp.abs(slope)
+        dt_T1 = jnp.where(aslope * dlnD_dT > 0, opts.max_dln_delta / jnp.where(aslope * dlnD_dT > 0, aslope * dlnD_dT, 1.0), jnp.inf)
+        dt_T2 = jnp.where(aslope * dln_ratio_dT > 0,
+                          opts.max_dln_ratio / jnp.where(aslope * dln_ratio_dT > 0, aslope * dln_ratio_dT, 1.0), jnp.inf)
+        later = data.strain_rate_t > state.t
+        t_next_rate = jnp.min(jnp.where(later, data.strain_rate_t, jnp.inf))
+        t_next = jnp.minimum(t_next, t_next_rate)
+        dt_break = t_next - state.t
+        dt_stop = data.t_end - state.t
+
+        # Simpson quadrature of Delta_ref over a step of length tau (T linear within it)
+        def D_at(tau):
+            return jnp.exp(log_delta(T + slope * tau, params)[0, 0])
+
+        def simpson(tau):
+            return tau / 6.0 * (D_at(0.0) + 4.0 * D_at(0.5 * tau) + D_at(tau))
+
         n_active = jnp.sum(c.active)
         eps = rp.regularisation(c, N, opts.regularisation)
         ones = jnp.ones(6, dtype)
@@ -183,10 +231,7 @@ def make_step(opts: StepOptions):
         # step length from geometry, in Theta
         g = rp.contact_velocity(u, c, L_ref, opts.rotations)
         ddelta = -jnp.sum(g * c.n, axis=0)
-        allowed = opts.max_delta_fraction * jnp.maximum(jnp.abs(c.delta), opts.delta_floor_fraction * c.R_star)
-        rate = jnp.where(c.valid & (c.active | (ddelta > 0)), jnp.abs(ddelta), 0.0)
-        safe_rate = jnp.where(rate > 0, rate, 1.0)
-        pair_limits = jnp.where(rate > 0, allowed / safe_rate, jnp.inf)
+        pair_limits = geometric_limits(ddelta, c, floor_radius, opts.max_delta_fraction, opts.delta_floor_fraction)
         k_pair = jnp.argmin(pair_limits)
         dtheta_pair = pair_limits[k_pair]
         # no particle moves (non-affinely) more than a tenth of the neighbour-list skin per step
@@ -197,25 +242,6 @@ def make_step(opts: StepOptions):
         dtheta_skin = jnp.where(speed > 0, 0.1 * data.skin / jnp.where(speed > 0, speed, 1.0), jnp.inf)
         dtheta_geo = jnp.minimum(dtheta_pair, dtheta_skin)
         dt_geo = jnp.where(jnp.isfinite(dtheta_geo), dtheta_geo / D_ref, jnp.inf)
-        # Arrhenius limits
-        dlnD_dT = jnp.abs(pp.Q_b[0, 0] / (R_GAS * T**2) - 1.0 / T)
-        dln_ratio_dT = jnp.max(jnp.abs(pp.Q_b - pp.Q_b[0, 0])) / (R_GAS * T**2)
-        aslope = jnp.abs(slope)
-        dt_T1 = jnp.where(aslope * dlnD_dT > 0, opts.max_dln_delta / jnp.where(aslope * dlnD_dT > 0, aslope * dlnD_dT, 1.0), jnp.inf)
-        dt_T2 = jnp.where(aslope * dln_ratio_dT > 0,
-                          opts.max_dln_ratio / jnp.where(aslope * dln_ratio_dT > 0, aslope * dln_ratio_dT, 1.0), jnp.inf)
-        later = data.strain_rate_t > state.t
-        t_next_rate = jnp.min(jnp.where(later, data.strain_rate_t, jnp.inf))
-        t_next = jnp.minimum(t_next, t_next_rate)
-        dt_break = t_next - state.t
-        dt_stop = data.t_end - state.t
-        # Simpson quadrature of Delta_ref over a step of length tau (T linear within it)
-        def D_at(tau):
-            return jnp.exp(log_delta(T + slope * tau, params)[0, 0])
-
-        def simpson(tau):
-            return tau / 6.0 * (D_at(0.0) + 4.0 * D_at(0.5 * tau) + D_at(tau))
-
         # the geometric step is a step in Theta; its duration solves simpson(dt) = dtheta_geo
         # (two fixed-point corrections of dt = dtheta / Delta_ref(T); ln Delta changes < 0.25)
         finite = jnp.isfinite(dt_geo)
@@ -285,6 +311,29 @@ def make_step(opts: StepOptions):
         return new_state, new_aux, record
 
     return step
+
+
+def step_floor_radius(c: rp.Contacts, radii, packing_floor: bool):
+    """(P,) radius (m) that sets each pair's indentation floor in :func:`geometric_limits`.
+
+    ``packing_floor``: max(R*, R_rep) with R_rep = sum R^4 / (2 sum R^3), the R* of two particles
+    of the packing's volume-weighted mean radius (equal to every pair's R* in a monodisperse
+    packing, so those runs keep their steps). Otherwise the pair's own R*, so that a young neck of
+    a small pair (tiny delta, tiny R*) is held to its own relative accuracy.
+    """
+    if not packing_floor:
+        return c.R_star
+    R_rep = 0.5 * jnp.sum(radii**4) / jnp.sum(radii**3)
+    return jnp.maximum(c.R_star, R_rep)
+
+
+def geometric_limits(ddelta, c: rp.Contacts, floor_radius, max_fraction, floor_fraction):
+    """(P,) longest step (in Theta) each pair allows: |d delta| <= max_fraction * max(|delta|,
+    floor_fraction * floor_radius) for contacts and approaching non-contacts (ddelta > 0), inf otherwise."""
+    allowed = max_fraction * jnp.maximum(jnp.abs(c.delta), floor_fraction * floor_radius)
+    rate = jnp.where(c.valid & (c.active | (ddelta > 0)), jnp.abs(ddelta), 0.0)
+    safe_rate = jnp.where(rate > 0, rate, 1.0)
+    return jnp.where(rate > 0, allowed / safe_rate, jnp.inf)
 
 
 # What sets a step (record ``limit_kind``): codes and names, in the order of the step's limits.
