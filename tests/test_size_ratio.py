@@ -16,12 +16,13 @@ explicit criterion before this change, ratio 8 took 1 880 steps against 832 mono
 import numpy as np
 import pytest
 
-from jaxsinter import params as P
-from jaxsinter.engine import StepOptions
-from jaxsinter.packing import generate_packing
-from jaxsinter.schedule import isothermal
-from jaxsinter.simulate import CellControl, StopCondition, simulate
-from jaxsinter.size_distribution import SizeDistribution
+from jaxsinter.core import params as P
+from jaxsinter.core.engine import StepOptions
+from jaxsinter.packing.generate import generate_packing
+from jaxsinter.core.schedule import isothermal
+from jaxsinter.run.control import CellControl, StopCondition
+from jaxsinter.run.simulate import simulate
+from jaxsinter.core.size_distribution import SizeDistribution
 
 N, MEDIAN_UM, SIGMA, T_K = 100, 30.0, 1.0, 1323.15
 RATIOS = (1, 2, 4, 8)

@@ -8,12 +8,13 @@ import time
 
 import numpy as np
 
-from jaxsinter import params as P
-from jaxsinter.engine import LIMIT_KINDS, StepOptions
-from jaxsinter.packing import generate_packing
-from jaxsinter.schedule import isothermal
-from jaxsinter.simulate import CellControl, StopCondition, simulate
-from jaxsinter.size_distribution import SizeDistribution
+from jaxsinter.core import params as P
+from jaxsinter.core.engine import LIMIT_KINDS, StepOptions
+from jaxsinter.packing.generate import generate_packing
+from jaxsinter.core.schedule import isothermal
+from jaxsinter.run.control import CellControl, StopCondition
+from jaxsinter.run.simulate import simulate
+from jaxsinter.core.size_distribution import SizeDistribution
 
 N = int(sys.argv[1])
 RATIOS = [int(x) for x in sys.argv[2].split(',')]
