@@ -16,7 +16,8 @@ additive changes only the Ni-Ni parameters, so its variants share the packing an
 
 Config sections (all optional; defaults in ``DEFAULT_CONFIG``)::
 
-    [packing]   seed, ni_thickness (Ni diameters), bt_additive (BT volume fraction of the Ni-layer
+    [packing]   seed, ni_thickness (green Ni-layer thickness in number-mean Ni diameters; a sweep
+                axis like any key), bt_additive (BT volume fraction of the Ni-layer
                 solids), additive_model ("neck", default: sub-grid nanoparticles at the Ni-Ni
                 grain boundaries, Delta_b(Ni-Ni) times jaxsinter.mlcc.neck_additive_factor, the
                 film is the one without additive; "particles": explicit additive particles of

@@ -201,34 +201,45 @@ def test_neck_additive_scales_the_ni_ni_law_only():
         assert np.array_equal(np.asarray(a), np.asarray(b))  # gamma_s, Q_b, psi, eta unchanged
 
 
-def test_neck_additive_film_is_the_bare_film_on_a_stretched_time_axis():
-    """Every viscous term of the contact law is proportional to 1/Delta_b and the sintering force
-    does not depend on it, so, isothermal in a stress-free cell, the film with the sub-grid
-    additive at time t is the film without it at time k t, k = neck_additive_factor(f)."""
+def test_neck_additive_on_a_ramp_is_the_bare_film_heated_1_22_times_faster():
+    """The equivalence the study states, exactly: every viscous term of the contact law is
+    proportional to 1/Delta_b and the sintering force does not depend on it, so under the BaTiO3
+    constraint on a ramp the film with the sub-grid additive (factor k) heated at r K/min is the
+    bare film heated at r / k (1.22 r at f = 0.1) whose in-plane strain follows the same BT strain
+    as a function of temperature, at times k t (a hold in a free cell is the special case). Only
+    the BT law's own clock differs in a real 1.22x faster ramp (docs/physics.md §6.2), so the
+    additive does nothing that the factor does not."""
     import jax
     import jax.numpy as jnp
 
     from jaxsinter.engine import StepOptions
-    from jaxsinter.schedule import from_segments
-    from jaxsinter.simulate import StopCondition, simulate_batch
+    from jaxsinter.simulate import CellControl, StopCondition, simulate_batch
 
     jax.config.update("jax_enable_x64", True)
-    pk = mlcc.make_film(seed=0, lateral_size_um=3.5)
-    f = 0.1
+    pk = mlcc.make_film(seed=1, lateral_size_um=3.5)
+    f, rate = 0.1, 50.0
     k = mlcc.neck_additive_factor(f)
-    t_hold = 4000.0
+    assert 1.0 / k == pytest.approx(1.2222, abs=1e-4)
     opts = StepOptions(max_delta_fraction=0.1, chunk_steps=15, cg_tol=1e-12, neck_bending=True)
-    runs = []
-    for frac, hold in ((f, t_hold), (0.0, k * t_hold)):
-        sc = from_segments(1373.15, [{"hold_s": hold}])
-        m = mlcc.MLCCModel(neck_additive_volume_fraction=frac)
-        runs.append(simulate_batch([pk], [m.params()], [sc], [mlcc.film_cell("free")], StopCondition(max_steps=30),
-                                   opts, dtype=jnp.float64)[0])
-    a, b = runs
+    m_add = mlcc.MLCCModel(neck_additive_volume_fraction=f)
+    s_add = mlcc.mlcc_schedule(rate, T_start_C=1100.0)
+    c_add = mlcc.film_cell("bt", s_add, m_add)
+    s_bare = mlcc.mlcc_schedule(rate / k, T_start_C=1100.0)
+    assert np.allclose(s_bare.times_s, k * s_add.times_s, rtol=1e-12)
+    t_h, r_h = c_add.history()
+    c_bare = CellControl(c_add.stress_controlled, c_add.stress_Pa, c_add.strain_rate_per_s,
+                         tuple((k * t_h).tolist()), tuple(map(tuple, (r_h / k).tolist())))
+    a, b = (simulate_batch([pk], [m.params()], [s], [c], StopCondition(max_steps=30), opts, dtype=jnp.float64)[0]
+            for m, s, c in ((m_add, s_add, c_add), (mlcc.MLCCModel(), s_bare, c_bare)))
     assert a.n_steps == b.n_steps == 30
     move = np.abs(b.final_packing.positions_m - pk.positions_m).max()
-    assert move > 1e-3 * pk.radii_m.min()  # the film has moved, so the comparison means something
-    ta, tb = a.observables["time_s"], b.observables["time_s"]
-    assert np.allclose(tb, k * ta, rtol=1e-9, atol=0)
+    assert move > 1e-3 * pk.radii_m.min()
+    assert a.observables["strain_xx"][-1] < -1e-7, a.observables["strain_xx"][-1]  # BT has shrunk (measured -5.0e-7)
+    np.testing.assert_allclose(b.observables["time_s"], k * a.observables["time_s"], rtol=1e-9, atol=0)
+    np.testing.assert_allclose(b.observables["temperature_K"], a.observables["temperature_K"], rtol=1e-12)
+    np.testing.assert_allclose(b.observables["strain_xx"], a.observables["strain_xx"], rtol=1e-9, atol=1e-15)
     assert np.abs(a.final_packing.positions_m - b.final_packing.positions_m).max() < 1e-9 * move + 1e-18
-    assert np.allclose(a.final_packing.cell_m, b.final_packing.cell_m, rtol=1e-11, atol=0)
+    # the real 1.22x faster ramp differs only by the BT law's own clock: it has shrunk less
+    e_add = mlcc.BTShrinkage().strain(s_add, [s_add.duration_s])[0]
+    e_fast = mlcc.BTShrinkage().strain(s_bare, [s_bare.duration_s])[0]
+    assert e_add < e_fast < 0

@@ -268,3 +268,22 @@ def test_sweep_command_line_writes_plots_and_resumes(tmp_path, capsys):
     assert again.splitlines()[:2] == first.splitlines()[:2]
     np.testing.assert_array_equal(sweep.read_sweep_h5(out)["results"]["discontinuity"],
                                   data["results"]["discontinuity"])
+
+
+def test_ni_thickness_axis_sets_the_layer_thickness():
+    """``[packing] ni_thickness`` (number-mean Ni diameters) is a sweep axis: the films it builds
+    are as thick as asked, measured from the particle positions (z extent of the spheres); the
+    green layer's surface roughness adds about one diameter to the measured extent of both (measured
+    at 3.5 µm: 3.78 and 5.53 mean diameters, a difference of 1.76 for the 2 asked)."""
+    cfg = sweep.load_config({"packing": {"lateral_size_um": 3.5}})
+    variants = sweep.build_variants(cfg, sweep.parse_vary(["ni_thickness_diameters=2,4"]))
+    assert [v.config["packing"]["ni_thickness"] for v in variants] == [2.0, 4.0]
+    h = []
+    for v in variants:
+        p = sweep.make_packing(v.config)
+        z, r = p.positions_m[:, 2], p.radii_m
+        h.append((np.max(z + r) - np.min(z - r)) / (2 * r.mean()))  # in mean diameters
+    print("film z extent (mean diameters):", h)
+    assert h[1] - h[0] == pytest.approx(2.0, abs=0.5)
+    with pytest.raises(InputError, match="ni_thickness"):
+        sweep.make_packing(sweep.load_config({"packing": {"ni_thickness": -1.0}}))
