@@ -89,56 +89,52 @@ def test_relative_difference_is_on_each_quantity_own_scale():
     assert sweep.relative_difference(np.zeros(3), np.zeros(4)) == np.inf
 
 
-@pytest.mark.slow
-def test_batched_sweep_equals_sequential(tmp_path):
-    import jax
-
-    jax.config.update("jax_enable_x64", True)
-    cfg = sweep.load_config(EQ_CFG)
-    a = sweep.run_sweep(cfg, EQ_VARY, seeds=1, batch=True, shard=False)
-    b = sweep.run_sweep(cfg, EQ_VARY, seeds=1, batch=False)
-    assert a.n_batches == 1 and b.n_batches == 2
-    assert list(a.n_steps) == list(b.n_steps) == [80, 80]
-    _assert_equal_runs(sweep.max_difference(a, b))
-    # not vacuous: the two variants differ (different heating rates), contacts have opened and
-    # the discontinuity has moved from its green value in every variant
-    sa = [r.observables["temperature_K"][-1] for r in a._results]
-    assert abs(sa[0] - sa[1]) > 1e-3
-    for k, series in enumerate(b.series):
-        assert b.n_opened[k] >= 1, b.n_opened
-        assert b.discontinuity[k] != series["discontinuity"][0], (b.discontinuity, series["discontinuity"])
-    path = tmp_path / "s.h5"
-    sweep.write_sweep_h5(path, a)
-    back = sweep.read_sweep_h5(path)
-    assert np.allclose(back["variants"]["heating_rate"], [20.0, 50.0])
-    assert np.array_equal(back["results"]["discontinuity"], a.discontinuity)
-    sweep.plot_sweep(back, tmp_path / "s.png")
-    assert (tmp_path / "s.png").stat().st_size > 0
-
-
-SHARD_SCRIPT = """
+# One process with two host devices runs the three ways once (a sharded batch, an unsharded batch
+# and the variants one after another) and writes the unsharded batch to a sweep file.
+EQ_SCRIPT = """
 import json, sys, jax
 jax.config.update("jax_enable_x64", True)
 assert len(jax.devices()) == 2, jax.devices()
 from jaxsinter import sweep
 cfg = sweep.load_config(json.loads(sys.argv[1]))
 vary = json.loads(sys.argv[2])
-a = sweep.run_sweep(cfg, vary, seeds=1, batch=True, shard=True)
-b = sweep.run_sweep(cfg, vary, seeds=1, batch=False)
-print("JSON" + json.dumps(dict(sweep.max_difference(a, b), sharded=a.sharded)))
+sharded = sweep.run_sweep(cfg, vary, seeds=1, batch=True, shard=True)
+batched = sweep.run_sweep(cfg, vary, seeds=1, batch=True, shard=False)
+seq = sweep.run_sweep(cfg, vary, seeds=1, batch=False)
+sweep.write_sweep_h5(sys.argv[3], batched)
+print("JSON" + json.dumps(dict(
+    sharded=dict(sweep.max_difference(sharded, seq), is_sharded=sharded.sharded),
+    batched=dict(sweep.max_difference(batched, seq), is_sharded=batched.sharded),
+    n_batches=[batched.n_batches, seq.n_batches], n_steps=[batched.n_steps.tolist(), seq.n_steps.tolist()],
+    final_T=[float(r.observables["temperature_K"][-1]) for r in batched._results],
+    n_opened=seq.n_opened.tolist(), discontinuity=seq.discontinuity.tolist(),
+    green=[float(x["discontinuity"][0]) for x in seq.series])))
 """
 
 
 @pytest.mark.slow
-def test_sharded_sweep_equals_sequential():
+def test_batched_and_sharded_sweeps_equal_sequential(tmp_path):
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
     root = os.path.join(os.path.dirname(__file__), "..")
-    cp = subprocess.run([sys.executable, "-c", SHARD_SCRIPT, json.dumps(EQ_CFG), json.dumps(EQ_VARY)],
+    path = tmp_path / "s.h5"
+    cp = subprocess.run([sys.executable, "-c", EQ_SCRIPT, json.dumps(EQ_CFG), json.dumps(EQ_VARY), str(path)],
                         capture_output=True, text=True, cwd=root, env=env, timeout=1200)
     assert cp.returncode == 0, cp.stderr[-3000:]
     d = json.loads([ln for ln in cp.stdout.splitlines() if ln.startswith("JSON")][-1][4:])
-    assert d.pop("sharded") is True
-    _assert_equal_runs(d)
+    assert d["sharded"].pop("is_sharded") is True and d["batched"].pop("is_sharded") is False
+    _assert_equal_runs(d["sharded"])
+    _assert_equal_runs(d["batched"])
+    assert d["n_batches"] == [1, 2] and d["n_steps"] == [[80, 80], [80, 80]]
+    # not vacuous: the two variants differ (different heating rates), contacts have opened and
+    # the discontinuity has moved from its green value in every variant
+    assert abs(d["final_T"][0] - d["final_T"][1]) > 1e-3
+    assert min(d["n_opened"]) >= 1, d["n_opened"]
+    assert all(x != g for x, g in zip(d["discontinuity"], d["green"])), (d["discontinuity"], d["green"])
+    back = sweep.read_sweep_h5(path)
+    assert np.allclose(back["variants"]["heating_rate"], [20.0, 50.0])
+    assert np.allclose(back["results"]["discontinuity"], d["discontinuity"], rtol=1e-10, atol=0)
+    sweep.plot_sweep(back, tmp_path / "s.png")
+    assert (tmp_path / "s.png").stat().st_size > 0
 
 
 def test_merge_sweeps_fills_unvaried_names_from_the_base_config():
