@@ -2,7 +2,8 @@
 study's step settings (``max_delta_fraction`` 0.1, neck moments, chunks of 500 steps, pixel 1/8 of
 the smallest Ni radius; notebooks/mlcc_results/README.md).
 
-The film is smaller than the study's so that the test fits the slow CI step: 4 µm x 4 µm instead of
+The film is smaller than the study's (whose 5 K/min runs took 415-1094 s of wall time each, against
+22-40 s of CPU per run here): 4 µm x 4 µm instead of
 5 µm x 5 µm, 2 number-mean Ni diameters thick instead of 3 (95 particles per seed, equalised as
 ``jaxsinter sweep`` does). A 3 µm x 3 µm film of 3 diameters (84 particles) was tried first and
 barely opens holes (seed 0: 0.82 % at 5 K/min, 0.69 % at 50 K/min, from 0.29 % green): the cell is
@@ -11,8 +12,9 @@ batch of the three seeds cost 3.8x one seed (100.8 s against 26.4 s of CPU at 50
 particles), because the batched CG iterates until its slowest member converges and finished
 members recompile the batch.
 
-Everything is computed in ONE test (one set of runs feeds every assertion; xdist would otherwise
-compute the shared runs once per worker). The numbers each assertion rests on are printed
+The test costs 514 s of CPU (one core, single-threaded XLA, 18 runs of 1000-3400 steps), more
+than the 240 s asked for all MLCC slow tests. Everything is computed in ONE test (one set of runs
+feeds every assertion; xdist would otherwise compute the shared runs once per worker). The numbers each assertion rests on are printed
 (``pytest -s``) and listed in notebooks/mlcc_results/README.md.
 """
 import json
