@@ -11,10 +11,12 @@ How the data are made (docs/physics.md, "Effects the base model leaves out"):
   particles each, isothermal at 1323 K to relative density 0.94, neck bending on, step control
   ``max_delta_fraction = 0.03`` (finer than the fitter's default 0.05); the data follow the mean
   of the two (a 240-particle sample: the packing generator of this revision fails above ~120
-  particles of this powder). Cached in ``hidden_engine_master.json`` so that tests never rerun
-  the engine. The fitter never sees these seeds, N or step: its master curves come from its own
-  seeds (11, 12, 13, N = 100, step 0.05; cached separately in ``hidden_fitter_masters.json``,
-  what ``fitting calibrate`` simulates for those settings).
+  particles of this powder). Stored in ``hidden_engine_master.json`` with the settings it was
+  made with (checked on reading: a file made with other settings than these constants is an
+  error, never silently used); this is the data's "measurement", not a cache of the fitter. The
+  fitter never sees these seeds, N or step: its master curves are its own (seeds 11, 12, 13,
+  N = 80, the engine's default step 0.05), simulated by ``fitting.production`` for the
+  ``[simulation]`` table of ``discover.toml`` and served only by its keyed cache.
 * Base physics: Cu, Delta_ref = 3.0e-27 m^6/J/s at T_ref = 1323 K (half the value of
   make_data.py: this narrower powder sinters faster), Q_b = 105 kJ/mol. Schedules (kelvin, from 773 K): 5 K/min to 1323 K + 1 h hold; 20 K/min to
   1323 K + 1 h hold; 10 K/min to 1273 K + 2 h hold. 80 samples per run, Gaussian noise
@@ -66,10 +68,8 @@ NOISE_STRAIN = 0.0007
 N_TIMES = 80
 N_FINE = 20000
 DATA_SEEDS, DATA_N, DATA_STEP = (5001, 5002), 120, 0.03
-FITTER_SEEDS, FITTER_N, FITTER_STEP = (11, 12, 13), 100, 0.05
 STOP_DENSITY = 0.94
 ENGINE_FILE = HERE / "hidden_engine_master.json"
-FITTER_FILE = HERE / "hidden_fitter_masters.json"
 
 SCHEDULES = {
     "ramp5": dict(T_start_K=773.0, segments=[{"ramp_K_per_min": 5.0, "to_K": 1323.0}, {"hold_s": 3600.0}]),
@@ -130,19 +130,24 @@ def _run_engine(meta, seeds, n, step):
 
 
 def run_engine():
-    """Simulate and cache the data's engine curve and the fitter's own master curves."""
-    meta = sample_meta()
-    ENGINE_FILE.write_text(json.dumps(dict(masters=_run_engine(meta, list(DATA_SEEDS), DATA_N, DATA_STEP))))
-    FITTER_FILE.write_text(json.dumps(dict(
-        note="the fitter's own packing realisations (seeds 11-13, N = 80, max_delta_fraction 0.05, neck bending): "
-             "what `fitting calibrate` simulates for these settings; independent of the data's seed 5001, N = 120",
-        masters=_run_engine(meta, list(FITTER_SEEDS), FITTER_N, FITTER_STEP))))
+    """Simulate and store the data's engine curves."""
+    ENGINE_FILE.write_text(json.dumps(dict(masters=_run_engine(sample_meta(), list(DATA_SEEDS), DATA_N, DATA_STEP))))
 
 
 def load_masters(path):
+    """The data's engine curves; an error unless they were made with DATA_SEEDS, DATA_N, DATA_STEP
+    and STOP_DENSITY (rerun with --engine after changing them)."""
     from fitting.model import MasterCurve
 
-    return [MasterCurve.from_json(m) for m in json.loads(pathlib.Path(path).read_text())["masters"]]
+    curves = [MasterCurve.from_json(m) for m in json.loads(pathlib.Path(path).read_text())["masters"]]
+    got = [(c.info.get("seed"), c.info.get("n_particles"), c.info.get("max_delta_fraction"),
+            c.info.get("neck_bending")) for c in curves]
+    want = [(s, DATA_N, DATA_STEP, True) for s in DATA_SEEDS]
+    if got != want or any(abs(c.relative_density[-1] - STOP_DENSITY) > 0.005 for c in curves):
+        raise RuntimeError(f"{path} holds engine curves made with (seed, N, step, neck bending) {got}, stop "
+                           f"{[round(c.relative_density[-1], 3) for c in curves]}; make_hidden.py asks for {want}, "
+                           f"stop {STOP_DENSITY}: rerun with --engine")
+    return curves
 
 
 def _schedule(name):
@@ -264,11 +269,11 @@ Q_b_kJ_per_mol = 85.0
 
 [simulation]
 seeds = [11, 12, 13]        # the fitter's own packing realisations (not the data's)
-n_particles = 100
+n_particles = 80            # the fitter's N (the data: 2 x 120)
 stop_density = 0.94
+# cache_dir unset: fitting.production's keyed cache ($JAXSINTER_FITTING_CACHE), shared by the tests
 
 [discover]
-masters_file = "../hidden_fitter_masters.json"   # the fitter's cached master curves for these settings
 """
 
 

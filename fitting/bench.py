@@ -222,6 +222,57 @@ def surrogate_fit_cost() -> dict:
                                Q_b_rel_err=float(f.values["Q_b"] / 105e3 - 1)), _=f2.s2 > 0)
 
 
+def discover_cost(case: str = "grain_growth", use_cache: bool = False, repeat_case: str | None = "null_s101") -> dict:
+    """Wall time of one ``fitting discover`` on a three-schedule case of data_synthetic/
+    (hidden_<case>: two ramps and a hold, 80 points each, the full candidate list), split into
+    the master-curve simulation (the fitter's packings through fitting.production; without
+    ``use_cache`` from an empty, temporary cache) and the fitting (base fit, detection, batched
+    candidates and folds, probes, seed refits; the first call includes JAX's compilation, the
+    second, on ``repeat_case`` with the same schedules, reuses it). CPU seconds of this process
+    are reported with the wall times (on a shared machine wall time also counts other load)."""
+    import tempfile
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from .calibrate import load_config
+    from .cli import DATA
+    from .discover import discover
+    from .discover_cli import fitter_masters
+    from .measured import read_sample
+
+    def clock():
+        return time.time(), time.process_time()
+
+    def since(c):
+        return dict(wall_s=time.time() - c[0], cpu_s=time.process_time() - c[1])
+
+    cfg = load_config(DATA / f"hidden_{case}" / "discover.toml")
+    sample = read_sample(cfg["data"]["sample"])
+    with tempfile.TemporaryDirectory() as tmp:
+        if not use_cache:
+            cfg["simulation"] = dict(cfg.get("simulation", {}), cache_dir=tmp)
+        c = clock()
+        masters = fitter_masters(cfg, sample.meta, log=None)
+        sim = dict(since(c), n_seeds=len(masters), n_particles=masters[0].info.get("n_particles"),
+                   steps=[m.info.get("n_steps") for m in masters], from_cache=use_cache)
+    from .calibrate import initial_values
+
+    out = dict(case=case, runs=[r.name for r in sample.runs], n_points=sum(r.n for r in sample.runs),
+               simulation=sim)
+    for key, name in (("fitting_first_call", case), ("fitting_warm", repeat_case)):
+        if name is None:
+            continue
+        s = read_sample(DATA / f"hidden_{name}" / "sample.json")
+        c = clock()
+        rep = discover(list(s.runs), masters, float(cfg["model"]["T_ref_K"]), s.meta["density_uncertainty"],
+                       initial_values(cfg), sigma_strain=s.meta.get("strain_uncertainty"), log=None)
+        out[key] = dict(since(c), case=name, verdict=rep["verdict"], named=rep["named"],
+                        n_candidates=len(rep["candidates"]))
+    out["target"] = "fitting part < 60 s on 2 CPU cores (issue 13)"
+    return out
+
+
 def run(quick: bool = False) -> dict:
     """All benchmarks; ``quick`` uses smaller sizes (a smoke test)."""
     t0 = time.time()
@@ -234,18 +285,32 @@ def run(quick: bool = False) -> dict:
     return out
 
 
-if __name__ == "__main__":
-    import argparse
+BENCHMARKS = dict(calibration=lambda a: run(quick=a.quick), discover=lambda a: discover_cost(use_cache=a.cache))
 
+
+def add_arguments(ap):
+    ap.add_argument("which", nargs="?", default="calibration", choices=sorted(BENCHMARKS),
+                    help="calibration (default) or discover")
+    ap.add_argument("--json", help="write the results to this JSON file")
+    ap.add_argument("--quick", action="store_true", help="calibration: smaller sizes (a smoke run)")
+    ap.add_argument("--cache", action="store_true", help="discover: master curves from the fitting cache")
+
+
+def main(args) -> dict:
     from jaxsinter.bench import machine
 
-    ap = argparse.ArgumentParser(prog="python -m fitting.bench", description="calibration benchmarks")
-    ap.add_argument("--json", help="write the results to this JSON file")
-    ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
-    args = ap.parse_args()
-    text = json.dumps({"benchmark": "calibration", "machine": machine(), **run(quick=args.quick)}, indent=2,
+    text = json.dumps({"benchmark": args.which, "machine": machine(), **BENCHMARKS[args.which](args)}, indent=2,
                       default=float)
     print(text)
     if args.json:
         with open(args.json, "w") as f:
             f.write(text)
+    return json.loads(text)
+
+
+if __name__ == "__main__":
+    import argparse
+
+    ap = argparse.ArgumentParser(prog="python -m fitting.bench", description="calibration and discover benchmarks")
+    add_arguments(ap)
+    main(ap.parse_args())

@@ -458,6 +458,28 @@ def calibrate(runs, masters, names=("log_delta_ref", "Q_b"), initial: dict | Non
                              int(n_simulations if n_simulations is not None else len(masters)), tm)
 
 
+def held_out_runs(runs, masters, names, initial: dict, T_ref: float, **fit_kw) -> dict:
+    """Leave one schedule out: per run, ``names`` fitted on the other runs (seed-mean master
+    curve, one start from ``initial``: the held-out fits share the master curve, so each is a
+    surrogate refit, not a simulation) and the run predicted. Returns per held-out run the RMS and
+    max density error (1), the fitted values and the runs fitted on."""
+    masters = list(masters)
+    mean = mdl.MasterCurve.mean(masters) if len(masters) > 1 else masters[0]
+    names = check_names(names)
+    fixed = {k: v for k, v in mdl.full_params(initial).items() if k not in names}
+    kw = dict(dict(adam_steps=0), **fit_kw)
+    out = {}
+    for k, run in enumerate(runs):
+        rest = list(runs[:k]) + list(runs[k + 1:])
+        f = fit_master(rest, mean, names, initial, fixed, T_ref, starts=[to_internal(initial, names)], warn=False,
+                       **kw)
+        pred = np.asarray(mdl.observe(mean.arrays(), run.time_s, run.temperature_K, f.values, T_ref)["relative_density"])
+        err = pred - run.relative_density
+        out[run.name] = dict(rms=float(np.sqrt(np.mean(err**2))), max=float(np.max(np.abs(err))),
+                             values={n: float(f.values[n]) for n in names}, fitted_on=sorted(r.name for r in rest))
+    return out
+
+
 # --------------------------------------------------------------------------------------------
 # general path: Jacobian from engine tangents (forward mode through the simulation)
 # --------------------------------------------------------------------------------------------
@@ -547,7 +569,7 @@ CONFIG_SECTIONS = {
     "data": {"sample", "runs"},
     "model": {"T_ref_K", "gamma_s_J_m2", "psi_deg", "eta", "fit", *EFFECT_CONFIG_KEYS},
     "initial": {"delta_ref_m6_per_J_s", "Q_b_kJ_per_mol", *EFFECT_CONFIG_KEYS},
-    "discover": {"candidates", "margin_bic", "margin_held_out", "max_autocorr_z", "masters_file"},
+    "discover": {"candidates", "margin_bic", "margin_held_out", "max_autocorr_z"},
     "simulation": {"seeds", "n_particles", "max_delta_fraction", "step_options", "stop_density", "cache_dir"},
     "fit": {"adam_steps", "lm_max_iter", "strain_weight"},
     "band": {"n_draws", "level"},

@@ -4,6 +4,7 @@
   fitting predict CONFIG.toml --params RESULT.json --out PRED.csv [--png FIG.png]
   fitting import EXPORT.csv... --heating-rate R... --temperature-unit C|K --name NAME --out DIR
   fitting demo [--out DIR]     calibrate on data_synthetic/, predict the porous sample, figure
+  fitting bench calibration|discover [--json FILE]   benchmarks (fitting/bench.py)
 """
 from __future__ import annotations
 
@@ -116,6 +117,9 @@ def main(argv=None):
     from .discover_cli import add_parser as add_discover_parser, cmd_discover
 
     add_discover_parser(sub)
+    from . import bench
+
+    bench.add_arguments(sub.add_parser("bench", help="benchmarks: calibration, discover (wall time split)"))
     a = ap.parse_args(argv)
     from jaxsinter.errors import InputError
 
@@ -130,6 +134,8 @@ def main(argv=None):
             cmd_discover(a.config, a.out, a.plot)
         elif a.cmd == "demo":
             cmd_demo(a.out)
+        elif a.cmd == "bench":
+            bench.main(a)
     except InputError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

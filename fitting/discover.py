@@ -103,12 +103,12 @@ class Model:
         self.sigma = float(sigma)
         self.sigma_strain = None if sigma_strain is None else float(sigma_strain)
         cat = lambda f: np.concatenate([f(r) for r in self.runs])
-        t = cat(lambda r: r.time_s - r.time_s[0])
         T = cat(lambda r: r.temperature_K)
         T0 = cat(lambda r: np.full(r.n, r.temperature_K[0]))
         point_run = cat(lambda r: np.full(r.n, self.runs.index(r)))
-        starts = cat(lambda r: np.arange(r.n) == 0)
         rho = cat(lambda r: r.relative_density)
+        t = cat(lambda r: r.time_s - r.time_s[0])
+        starts = cat(lambda r: np.arange(r.n) == 0)
         blocks = 3 if self.use_strains else 1
         self.run_of = np.tile(point_run, blocks)
         self.kind = np.repeat(np.arange(blocks) > 0, point_run.size).astype(int)
@@ -120,7 +120,8 @@ class Model:
         self.data = (jnp.concatenate([jnp.asarray(o) for o in obs]),
                      jnp.concatenate([jnp.full(o.size, s_) for o, s_ in zip(obs, sig)]))
         key = (t.tobytes(), T.tobytes(), point_run.tobytes(), tuple(e.name for e in self.effects),
-               tuple(tuple(e.parameters) for e in self.effects), self.use_strains, self.T_ref,
+               tuple(tuple(e.parameters) for e in self.effects), tuple(e.summary for e in self.effects),
+               self.use_strains, self.T_ref,
                None if penalty is None else np.asarray(penalty).tobytes())
         if key not in _COMPILED:
             _COMPILED[key] = _compile(self, t, T, T0, starts, point_run, penalty)
@@ -140,9 +141,13 @@ class Model:
         return np.array([float(n in free_names) for n in self.names])
 
     def fit(self, x0, free, w, marr, n_iter):
-        """Batched Levenberg-Marquardt (rows of x0, free, w); returns (x, loss) per row."""
+        """Batched Levenberg-Marquardt (rows of x0, free, w); ``marr``: one master curve (arrays)
+        for every row, or a list of them, one per row. Returns (x, loss) per row."""
         rows = [np.atleast_2d(a) for a in (x0, free, w)]
         n = rows[0].shape[0]
+        if isinstance(marr, (list, tuple)):  # one master per row: one call per master (rows are few)
+            out = [self.fit(*(a[i:i + 1] for a in rows), m, n_iter) for i, m in enumerate(marr)]
+            return np.concatenate([o[0] for o in out]), np.concatenate([o[1] for o in out])
         x, f = self._fns["fit"](*(jnp.asarray(_pad(a)) for a in rows), marr, self.data, n_iter)
         return np.asarray(x)[:n], np.asarray(f)[:n]
 
@@ -169,7 +174,6 @@ def _compile(model, t, T, T0, starts, point_run, penalty) -> dict:
     nm, names, effs, Tr, strains = model.n_model, model.names, model.effects, model.T_ref, model.use_strains
     scale, lo, hi = jnp.asarray(model.scale), jnp.asarray(model.lo), jnp.asarray(model.hi)
     t, T, T0, starts, point_run = (jnp.asarray(v) for v in (t, T, T0, starts, point_run))
-    n = t.size
 
     def res(x, marr, data):
         obs, sig = data
@@ -203,7 +207,6 @@ def _compile(model, t, T, T0, starts, point_run, penalty) -> dict:
         (x, _, f), _ = jax.lax.scan(body, (x0, jnp.asarray(1e-3), loss(x0)), None, length=n_iter)
         return x, f
 
-    del n
     return dict(fit=jax.jit(jax.vmap(one, in_axes=(0, 0, 0, None, None, None)), static_argnums=5),
                 res=jax.jit(jax.vmap(res, in_axes=(0, None, None))), jac=jax.jit(jax.jacfwd(res)))
 
@@ -247,23 +250,30 @@ def structure(z, run_of, n_params: int, max_z: float) -> dict:
 # --------------------------------------------------------------------------------------------
 # probes: a smooth multiplier on dTheta/dt against temperature, time or density
 # --------------------------------------------------------------------------------------------
-def _hat(u, knots):
-    """Piecewise-linear interpolation weights of u on the knots (clamped at the ends)."""
-    k = jnp.asarray(knots)
-    u = jnp.clip(u, k[0], k[-1])
-    return jnp.maximum(0.0, 1.0 - jnp.abs(u[..., None] - k) / (k[1] - k[0]))
+def _hat(z, n: int):
+    """Piecewise-linear interpolation weights of z (in knot units 0 .. n-1, clamped) on n knots."""
+    z = jnp.clip(z, 0.0, n - 1.0)
+    return jnp.maximum(0.0, 1.0 - jnp.abs(z[..., None] - jnp.arange(n)))
 
 
-def probe_effect(kind: str, knots) -> fx.Effect:
-    """Effect with the factor exp(c(u)) on dTheta/dt, c piecewise linear on ``knots`` (u: 'T' in
-    K, 't' in s since the start of the run, 'rho' the relative density)."""
-    knots = tuple(float(k) for k in knots)
-    names = [f"probe_{kind}_{i}" for i in range(len(knots))]
-    pars = {n: fx.Parameter("1", 1.0, 0.0, f"ln multiplier at {kind} = {k:g}", (-5.0, 5.0), None) for n, k in
-            zip(names, knots)}
+PROBE_UNITS = {"T": "K", "t": "s", "rho": "1"}
+
+
+def probe_effect(kind: str, n_knots: int) -> fx.Effect:
+    """Effect with the factor exp(c(u)) on dTheta/dt, c piecewise linear on ``n_knots``
+    equidistant knots from probe_<kind>_lo to probe_<kind>_hi (u: 'T' in K, 't' in s since the
+    start of the run, 'rho' the relative density). The knot range is a parameter held fixed (data
+    of the compiled fit, not a constant of it: data sets with other ranges share a compilation)."""
+    names = [f"probe_{kind}_{i}" for i in range(n_knots)]
+    pars = {n: fx.Parameter("1", 1.0, 0.0, f"ln multiplier at knot {i}", (-5.0, 5.0), None)
+            for i, n in enumerate(names)}
+    lo, hi = f"probe_{kind}_lo", f"probe_{kind}_hi"
+    pars[lo] = fx.Parameter(PROBE_UNITS[kind], 1.0, 0.0, f"first knot ({PROBE_UNITS[kind]}), held fixed", max_rel_se=None)
+    pars[hi] = fx.Parameter(PROBE_UNITS[kind], 1.0, 1.0, f"last knot ({PROBE_UNITS[kind]}), held fixed", max_rel_se=None)
 
     def c_of(p, u):
-        return _hat(u, knots) @ jnp.stack([p[n] for n in names])
+        z = (u - p[lo]) / (p[hi] - p[lo]) * (n_knots - 1)
+        return _hat(z, n_knots) @ jnp.stack([p[n] for n in names])
 
     if kind == "T":
         return fx.Effect("probe_T", pars, rate_factor=lambda p, Ts, s, rho, Tr: jnp.exp(c_of(p, Ts)))
@@ -285,22 +295,25 @@ def run_probes(runs, marr, base_values, T_ref, sigma, margins: Margins, rho_max:
     grids = {"T": np.linspace(max(Tmin, Tmax - 400.0), Tmax, K), "t": np.linspace(0.0, tmax, K),
              "rho": np.linspace(rho0, rho_max, K)}
     D2 = np.diff(np.eye(K), 2, axis=0) * math.sqrt(margins.probe_roughness)
+    # the three probes in one model (each at zero, i.e. a factor 1, while another is fitted): one
+    # compilation and one batched fit for all three
+    probes = [probe_effect(kind, K) for kind in grids]
+    pen = np.zeros((len(probes) * (K - 2), 2 + len(probes) * (K + 2) + len(runs)))
+    for i in range(len(probes)):
+        pen[i * (K - 2):(i + 1) * (K - 2), 2 + i * (K + 2):2 + i * (K + 2) + K] = D2
+    m = Model(runs, probes, T_ref, sigma, penalty=jnp.asarray(pen))
+    x0 = m.x_from(dict(base_values, **{f"probe_{k}_{end}": float(g[j]) for k, g in grids.items()
+                                       for end, j in (("lo", 0), ("hi", -1))}))
+    free = np.stack([m.mask([n for n in e.parameters if not n.endswith(("_lo", "_hi"))]) for e in probes])
+    x, f = m.fit(np.tile(x0, (len(probes), 1)), free, np.ones((len(probes), m.n_data)), marr, margins.lm_iterations)
+    z0 = m.residuals(x0[None], marr)[0][:m.n_data]
+    Z = m.residuals(x, marr)[:, :m.n_data]
     out = {}
-    for kind, knots in grids.items():
-        e = probe_effect(kind, knots)
-        pen = np.zeros((K - 2, 2 + K + len(runs)))
-        pen[:, 2:2 + K] = D2
-        m = Model(runs, [e], T_ref, sigma, penalty=jnp.asarray(pen))
-        x0 = m.x_from(base_values)
-        free = m.mask(list(e.parameters))
-        w = np.ones(m.n_data)
-        x, f = m.fit(x0[None], free[None], w[None], marr, margins.lm_iterations)
-        z0 = m.residuals(x0[None], marr)[0][:m.n_data]
-        z1 = m.residuals(x, marr)[0][:m.n_data]
-        c = x[0][2:2 + K]
+    for i, kind in enumerate(grids):
+        c = x[i][2 + i * (K + 2):2 + i * (K + 2) + K]
         mult = np.exp(c - c.mean())
-        out[kind] = dict(knots=knots.tolist(), unit={"T": "K", "t": "s", "rho": "1"}[kind],
-                         multiplier=mult.tolist(), chi2_drop=float(z0 @ z0 - z1 @ z1),
+        out[kind] = dict(knots=grids[kind].tolist(), unit={"T": "K", "t": "s", "rho": "1"}[kind],
+                         multiplier=mult.tolist(), chi2_drop=float(z0 @ z0 - Z[i] @ Z[i]),
                          trend="rising" if mult[-1] > 1.1 * mult[0] else "falling" if mult[-1] < mult[0] / 1.1
                          else "flat")
         if log:
@@ -319,10 +332,12 @@ def run_probes(runs, marr, base_values, T_ref, sigma, margins: Margins, rho_max:
 # --------------------------------------------------------------------------------------------
 # candidates
 # --------------------------------------------------------------------------------------------
-def _fit_candidates(model, cands, base_x, marr, margins):
-    """Fit every candidate (tuple of effects) on all data and with each schedule held out.
+def _fit_candidates(model, cands, base_x, marr, margins, extra=()):
+    """Fit every candidate (tuple of effects) on all data and with each schedule held out, in one
+    batch with the ``extra`` rows (x0, free) fitted on all data.
 
-    Returns per candidate: best x on all data, its loss, and the held-out density residuals."""
+    Returns per candidate: best x on all data, its loss, and the held-out density residuals;
+    and (x, loss) of each extra row."""
     n_runs = len(model.runs)
     rows, meta = [], []
     for ci, effs in enumerate(cands):
@@ -340,8 +355,12 @@ def _fit_candidates(model, cands, base_x, marr, margins):
                 w = np.ones(model.n_data) if fold == 0 else (model.run_of != fold - 1).astype(float)
                 rows.append((x0, free, w))
                 meta.append((ci, fold))
+    n_cand = len(rows)
+    rows += [(x0, free, np.ones(model.n_data)) for x0, free in extra]
     X0, F, W = (np.stack([r[i] for r in rows]) for i in range(3))
     x, f = model.fit(X0, F, W, marr, margins.lm_iterations)
+    extra_fits = [(x[j], float(f[j])) for j in range(n_cand, len(rows))]
+    x, f, F = x[:n_cand], f[:n_cand], F[:n_cand]
     Z = model.residuals(x, marr)
     out = []
     for ci in range(len(cands)):
@@ -356,7 +375,7 @@ def _fit_candidates(model, cands, base_x, marr, margins):
             held.append(z[sel] * model.sigma)
         out.append(dict(x=x[best[0]], loss=float(f[best[0]]), z=Z[best[0]], held_out=np.concatenate(held),
                         free=F[best[0]]))
-    return out
+    return out, extra_fits
 
 
 def _summarise(model, effs, fit, n, base, margins, mean_z_kind=0):
@@ -370,8 +389,11 @@ def _summarise(model, effs, fit, n, base, margins, mean_z_kind=0):
         st["strains"] = st_e
         st["consistent_with_noise"] = st["consistent_with_noise"] and st_e["consistent_with_noise"]
     r = z[dens] * model.sigma
+    ends = np.cumsum([run.n for run in model.runs])[:-1]
+    per_run = {run.name: float(np.sqrt(np.mean(h**2))) for run, h in zip(model.runs, np.split(fit["held_out"], ends))}
     d = dict(name="+".join(e.name for e in effs) or "base", effects=[e.name for e in effs], bic=bic, n_params=k,
              chi2=fit["loss"], held_out_rms=float(np.sqrt(np.mean(fit["held_out"] ** 2))),
+             held_out_rms_per_run=per_run,
              rms=float(np.sqrt(np.mean(r**2))), max=float(np.max(np.abs(r))), structure=st,
              values=model.values(fit["x"]), _fit=fit)
     if model.use_strains:
@@ -398,11 +420,10 @@ def _uncertainty(model, fit, masters, mean_marr, margins):
     """Gauss-Newton SE and the seed spread of refits on each master."""
     free = fit["free"] > 0
     se_gn = _se_gauss_newton(model, fit, mean_marr)
-    per_seed = []
-    for m in masters:
-        x, _ = model.fit(fit["x"][None], fit["free"][None], np.ones((1, model.n_data)), m.arrays(), margins.lm_iterations)
-        per_seed.append(x[0][free] * model.scale[free])
-    per_seed = np.array(per_seed)
+    k = len(masters)
+    x, _ = model.fit(np.tile(fit["x"], (k, 1)), np.tile(fit["free"], (k, 1)), np.ones((k, model.n_data)),
+                     [m.arrays() for m in masters], margins.lm_iterations)
+    per_seed = x[:, free] * model.scale[free]
     k = len(masters)
     spread = per_seed.std(axis=0, ddof=1) if k > 1 else np.zeros(free.sum())
     names = [n for n, f in zip(model.names, free) if f]
@@ -459,18 +480,17 @@ def discover(runs, masters, T_ref: float, sigma: float, initial: dict, *, sigma_
 
     # 2. candidates: base, each effect, the Theta-collapse test (per-run offsets)
     cands = [()] + [(e,) for e in effs]
-    fits = _fit_candidates(model, cands, base_x, marr, margins)
+    off_free = base_free + model.mask([nm for nm in model.names if nm.startswith("offset[")])
+    off_free[model.names.index(f"offset[{runs[0].name}]")] = 0.0
+    fits, ((xo, fo),) = _fit_candidates(model, cands, base_x, marr, margins, extra=[(base_x, off_free)])
     base = _summarise(model, (), fits[0], n, None, margins)
     base["delta_bic"] = 0.0
     singles = [_summarise(model, c, f, n, base, margins) for c, f in zip(cands[1:], fits[1:])]
-    off_free = base_free + model.mask([nm for nm in model.names if nm.startswith("offset[")])
-    off_free[model.names.index(f"offset[{runs[0].name}]")] = 0.0
-    xo, fo = model.fit(base_x[None], off_free[None], np.ones((1, n)), marr, margins.lm_iterations)
     from scipy.stats import chi2 as chi2_dist
 
-    d_chi2 = base["chi2"] - float(fo[0])
+    d_chi2 = base["chi2"] - fo
     collapse = dict(chi2_drop=d_chi2, dof=len(runs) - 1, p_value=float(chi2_dist.sf(d_chi2, max(len(runs) - 1, 1))),
-                    offsets_ln_delta={r.name: float(xo[0][model.names.index(f"offset[{r.name}]")]) for r in runs})
+                    offsets_ln_delta={r.name: float(xo[model.names.index(f"offset[{r.name}]")]) for r in runs})
     collapse["collapses"] = bool(collapse["p_value"] > 1e-3)
     say(f"[2/4] detection: chi^2_red {base['structure']['chi2_reduced']:.2f} (limit {base['structure']['chi2_limit']:.2f}), "
         f"autocorrelation z {base['structure']['autocorrelation_z']:.1f}, runs z {base['structure']['runs_z']:.1f}, "
@@ -491,7 +511,7 @@ def discover(runs, masters, T_ref: float, sigma: float, initial: dict, *, sigma_
         lead = fx.EFFECTS[min(singles, key=lambda c: c["bic"])["effects"][0]]
         pairs = [tuple(e for e in effs if e in (lead, o)) for o in effs if o is not lead]
         say(f"[3/4] {final['name']} leaves structure: fitting {len(pairs)} pairs with {lead.name}")
-        pf = _fit_candidates(model, pairs, base_x, marr, margins)
+        pf, _ = _fit_candidates(model, pairs, base_x, marr, margins)
         pcs = [_summarise(model, c, f, n, base, margins) for c, f in zip(pairs, pf)]
         all_cands += pcs
         for c in pcs:
@@ -524,13 +544,16 @@ def discover(runs, masters, T_ref: float, sigma: float, initial: dict, *, sigma_
     report = dict(
         verdict=verdict, named=named,
         candidates=[dict(name=c["name"], effects=c["effects"], delta_bic=c["delta_bic"], held_out_rms=c["held_out_rms"],
+                         held_out_rms_per_run=c["held_out_rms_per_run"],
                          rms=c["rms"], max=c["max"], chi2_reduced=c["structure"]["chi2_reduced"],
                          consistent_with_noise=c["structure"]["consistent_with_noise"],
                          beats_base=bool(c is not base and _beats(c, base, margins)), parameters=c["parameters"])
                     for c in all_cands],
         gap_before=dict(rms=base["rms"], max=base["max"], held_out_rms=base["held_out_rms"],
+                        held_out_rms_per_run=base["held_out_rms_per_run"],
                         **({"rms_strain": base["rms_strain"]} if "rms_strain" in base else {})),
         gap_after=dict(rms=final["rms"], max=final["max"], held_out_rms=final["held_out_rms"],
+                       held_out_rms_per_run=final["held_out_rms_per_run"],
                        **({"rms_strain": final["rms_strain"]} if "rms_strain" in final else {})),
         final=dict(effects=final["effects"], parameters=final["parameters"]),
         detection=dict(base=base["structure"], final=final["structure"], theta_collapse=collapse),

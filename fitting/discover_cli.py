@@ -2,10 +2,9 @@
 
 CONFIG.toml is a ``fitting calibrate`` configuration (same schema) with an optional
 ``[discover]`` table: ``candidates`` (effect names, default all of :data:`fitting.effects.EFFECTS`),
-``margin_bic``, ``margin_held_out``, ``max_autocorr_z`` (see :class:`fitting.discover.Margins`) and
-``masters_file`` (the fitter's master curves already simulated for exactly these
-``[simulation]`` seeds and particle count, JSON ``{"masters": [...]}``; checked against the
-config, never served for other settings). The stated noise is the sample's
+``margin_bic``, ``margin_held_out``, ``max_autocorr_z`` (see :class:`fitting.discover.Margins`).
+The fitter's master curves come from :mod:`fitting.production` (simulated for the config's
+``[simulation]`` settings, or served by its keyed cache). The stated noise is the sample's
 ``density_uncertainty`` (and ``strain_uncertainty`` for the strain columns).
 """
 from __future__ import annotations
@@ -16,19 +15,18 @@ import pathlib
 from jaxsinter.errors import InputError
 
 from . import calibrate as cal
+from . import effects as fx
 from . import model as mdl
 from .discover import Margins, discover
 
 
-def _masters_from_file(path, seeds, n):
-    d = json.loads(pathlib.Path(path).read_text())
-    masters = [mdl.MasterCurve.from_json(m) for m in d["masters"]]
-    got = [(int(m.info.get("seed", -1)), int(m.info.get("n_particles", -1))) for m in masters]
-    want = [(int(s), int(n)) for s in seeds]
-    if got != want:
-        raise InputError("[discover].masters_file", str(path),
-                         f"holds master curves for (seed, N) {got}, the config asks for {want}")
-    return masters
+def fitter_masters(cfg, sample_meta: dict, log=print) -> list:
+    """The fitter's master curves for a config: one per ``[simulation].seeds``, simulated with the
+    config's engine settings or served by the keyed cache of :mod:`fitting.production`."""
+    if not isinstance(cfg, dict):
+        cfg = cal.load_config(cfg)
+    seeds = [int(s) for s in cfg.get("simulation", {}).get("seeds", [11, 12, 13])]
+    return mdl.simulate_master_curves(sample_meta, seeds, cal.engine_settings(cfg), log=log)
 
 
 def run_discover(cfg, log=print):
@@ -44,19 +42,23 @@ def run_discover(cfg, log=print):
     if not isinstance(sigma, (int, float)) or not sigma > 0:
         raise InputError(f"{pathlib.Path(sample.path).name}: density_uncertainty", sigma,
                          "discover compares residuals with the stated noise: give density_uncertainty > 0")
-    st = cal.engine_settings(cfg)
-    seeds = [int(s) for s in cfg.get("simulation", {}).get("seeds", [11, 12, 13])]
     d = dict(cfg.get("discover", {}))
-    if "masters_file" in d:
-        path = pathlib.Path(cfg["_path"]).parent / d.pop("masters_file")
-        masters = _masters_from_file(path, seeds, cfg.get("simulation", {}).get("n_particles", -1))
-    else:
-        masters = mdl.simulate_master_curves(sample.meta, seeds, st, log=log)
+    if "T_ref_K" not in cfg.get("model", {}):  # as `fitting calibrate` chooses it: the same master curves
+        from .measured import reference_temperature
+
+        choice = reference_temperature(sample.runs)
+        cfg = dict(cfg, model=dict(cfg.get("model", {}), T_ref_K=choice["T_ref_K"]))
+        if log:
+            log(f"T_ref = {choice['T_ref_K']:g} K: {choice['why']}")
+    st = cal.engine_settings(cfg)
     cands = d.pop("candidates", None)
+    if cands is not None:
+        fx.by_name(cands)  # an unknown effect name fails before any simulation
     try:
         margins = Margins(**d)
     except TypeError as e:
         raise InputError("[discover]", sorted(d), str(e)) from None
+    masters = fitter_masters(cfg, sample.meta, log=log)
     report = discover(sample.runs, masters, st.T_ref_K, float(sigma), cal.initial_values(cfg),
                       sigma_strain=sample.meta.get("strain_uncertainty"), candidates=cands, margins=margins, log=log)
     report["sample"] = sample.path

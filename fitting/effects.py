@@ -27,6 +27,7 @@ import jax.numpy as jnp
 
 from jaxsinter.params import R_GAS
 
+_INF = float("inf")
 GRAIN_GROWTH_EXPONENT = 3.0  # m in G^m - G0^m = k_g t (grain-boundary-controlled coarsening)
 NECK_TIME_EXPONENT = 4.0  # time to a given neck a/R scales as R^4 (docs/physics.md, checks)
 
@@ -47,6 +48,9 @@ class Parameter:
       config_key: key in the TOML [initial] table (unit in the name); '' for none.
       starts: values the discovery fit starts from (besides nothing else: the null value gives a
         zero gradient for some effects).
+      physical: (low, high) physically admissible range (inclusive), flagged by
+        :func:`fitting.quality.unphysical`; None = the fitter's ``bounds``.
+      unphysical_reason: why a value outside ``physical`` is unphysical ('' = "outside [low, high]").
     """
 
     unit: str
@@ -57,6 +61,12 @@ class Parameter:
     max_rel_se: float | None = 1.0
     config_key: str = ""
     starts: tuple = ()
+    physical: tuple | None = None
+    unphysical_reason: str = ""
+
+    @property
+    def physical_range(self) -> tuple:
+        return self.bounds if self.physical is None else self.physical
 
 
 @dataclasses.dataclass(frozen=True)
@@ -111,7 +121,8 @@ def _lag_temperature(p, T, dTdt):
 register(Effect(
     "temperature_lag",
     {"tau": Parameter("s", 100.0, 0.0, "temperature lag: T_sample = T - tau dT/dt", (0.0, 3600.0), None, "tau_s",
-                      (120.0, 400.0))},
+                      (120.0, 400.0), physical=(0.0, _INF), unphysical_reason=(
+                          "a negative temperature lag (the sample ahead of the thermocouple) is unphysical"))},
     temperature=_lag_temperature,
     summary="T_sample = T - tau dT/dt; mimics a wrong Q_b on ramps, separable with a hold. Source: "
             "docs/physics.md (effects left out); unit of tau: s."))
@@ -127,9 +138,10 @@ def _second_mechanism(p, T_s, state, rho, T_ref):
 register(Effect(
     "second_mechanism",
     {"delta2_ratio": Parameter("1", 1.0, 0.0, "Delta_2 / Delta_b at T_ref of a parallel diffusion path",
-                               (0.0, 100.0), None, "delta2_ratio", (0.3, 1.0, 0.3)),
+                               (0.0, 100.0), None, "delta2_ratio", (0.3, 1.0, 0.3), physical=(0.0, _INF)),
      "Q_2": Parameter("J/mol", 1e5, 200e3, "activation energy of the second mechanism", (20e3, 1000e3), 0.5,
-                      "Q_2_J_per_mol", (200e3, 300e3, 60e3))},
+                      "Q_2_J_per_mol", (200e3, 300e3, 60e3), physical=(0.0, _INF),
+                      unphysical_reason="an activation energy must be positive")},
     rate_factor=_second_mechanism,
     summary="Delta_eff = Delta_b + Delta_2 (own Q_2): no single Q collapses the curves. Source: "
             "docs/physics.md (effects left out); units: ratio 1, Q_2 J/mol."))
@@ -148,9 +160,11 @@ def _grain_growth_rate(p, T_s, T_ref):
 register(Effect(
     "grain_growth",
     {"k_g_ref": Parameter("1/s", 1e-4, 0.0, "coarsening rate k_g(T_ref) / G0^m (G^m - G0^m = k_g t, m = 3)",
-                          (0.0, 1.0), None, "k_g_ref_per_s", (2e-4, 5e-4, 1e-4)),
+                          (0.0, 1.0), None, "k_g_ref_per_s", (2e-4, 5e-4, 1e-4), physical=(0.0, _INF),
+                          unphysical_reason="grains do not shrink on average (negative coarsening rate)"),
      "Q_g": Parameter("J/mol", 1e5, 200e3, "activation energy of grain growth", (20e3, 1000e3), 0.5,
-                      "Q_g_J_per_mol", (150e3, 250e3, 100e3))},
+                      "Q_g_J_per_mol", (150e3, 250e3, 100e3), physical=(0.0, _INF),
+                      unphysical_reason="an activation energy must be positive")},
     rate_factor=_grain_growth_factor, state_rate=_grain_growth_rate,
     summary="G^m - G0^m = k_g(T) t (Arrhenius k_g, m = 3); every contact rate x (G0/G)^4 (time to a neck "
             "~ R^4, docs/physics.md checks): exact in Theta for self-similar growth; late-stage slowdown. "
@@ -167,9 +181,9 @@ def _trapped_gas(p, T_s, state, rho, T_ref):
 register(Effect(
     "trapped_gas",
     {"rho_closure": Parameter("1", 0.1, 1.0, "relative density at which pores close", (0.5, 1.0), None,
-                              "rho_closure", (0.74, 0.78, 0.82)),
+                              "rho_closure", (0.74, 0.78, 0.82), physical=(0.0, 1.0)),
      "rho_inf_gap": Parameter("1", 0.01, 0.05, "rho_inf - rho_closure: densification stops at rho_inf",
-                              (1e-3, 0.3), None, "rho_inf_gap", (0.04, 0.06, 0.03))},
+                              (1e-3, 0.3), None, "rho_inf_gap", (0.04, 0.06, 0.03), physical=(0.0, 1.0))},
     rate_factor=_trapped_gas, uses_density=True,
     summary="Gas in closed pores (from rho_closure) opposes the sintering stress: dTheta/dt x "
             "(rho_inf - rho)/(rho_inf - rho_closure), a plateau at rho_inf. Source: docs/physics.md "
@@ -190,7 +204,8 @@ def _anisotropy(p, obs, T, T0):
 register(Effect(
     "anisotropy",
     {"beta": Parameter("1", 0.1, 0.0, "axial excess of the sintering strain (ratio (1+2b)/(1-b) to radial)",
-                       (-0.45, 0.9), None, "anisotropy_beta", (0.1, -0.1))},
+                       (-0.45, 0.9), None, "anisotropy_beta", (0.1, -0.1), physical=(-0.5, 1.0),
+                       unphysical_reason="a negative ratio of axial to radial strain (1+2b)/(1-b)")},
     observation=_anisotropy, needs_strains=True,
     summary="Axial and radial shrinkage differ (gravity, friction, push rod) at the same volume change; "
             "needs strain columns. Source: docs/physics.md (effects left out). Unit: beta 1."))
@@ -209,7 +224,8 @@ def _thermal_expansion(p, obs, T, T0):
 register(Effect(
     "thermal_expansion",
     {"alpha": Parameter("1/K", 1e-5, 0.0, "linear thermal expansion coefficient of the observation",
-                        (-1e-4, 1e-4), None, "alpha_per_K", (1e-5,))},
+                        (-1e-4, 1e-4), None, "alpha_per_K", (1e-5,), physical=(0.0, _INF),
+                        unphysical_reason="thermal expansion of the wrong sign (a solid expands on heating)")},
     observation=_thermal_expansion,
     summary="Additive thermal strain alpha (T - T0) that follows T, not Theta. Source: docs/physics.md "
             "(effects left out). Unit: 1/K."))

@@ -36,7 +36,8 @@ from .effects import Parameter  # noqa: F401  (the parameter type of every model
 BASE_PARAMETERS = {
     "log_delta_ref": Parameter("ln(m^6 J^-1 s^-1)", 1.0, float("nan"),
                                "ln of the grain-boundary diffusion parameter Delta_b at T_ref", max_rel_se=0.5),
-    "Q_b": Parameter("J/mol", 1e5, float("nan"), "activation energy of grain-boundary diffusion", (0.0, 2e6), 0.25),
+    "Q_b": Parameter("J/mol", 1e5, float("nan"), "activation energy of grain-boundary diffusion", (0.0, 2e6), 0.25,
+                     physical=(0.0, float("inf")), unphysical_reason="an activation energy must be positive"),
 }
 # every parameter by name: the base and those of every registered effect
 PARAMETERS = {**BASE_PARAMETERS, **{k: v for e in fx.EFFECTS.values() for k, v in e.parameters.items()}}

@@ -21,17 +21,18 @@ LACK_OF_FIT = "the model does not describe these data; run `fitting discover`"
 MODEL_ERROR_NOTE = ("the standard errors assume the residual is measurement noise; they do not include the "
                     "model error of a poor fit")
 
-# physical range of a parameter (low, high), inclusive; absent names are unconstrained
-PHYSICAL_RANGE = {
-    "Q_b": (0.0, math.inf),
-    "tau": (0.0, math.inf),
-    "alpha": (0.0, math.inf),
-}
-UNPHYSICAL_REASON = {
-    "tau": "a negative temperature lag (the sample ahead of the thermocouple) is unphysical",
-    "alpha": "thermal expansion of the wrong sign (a solid expands on heating)",
-    "Q_b": "an activation energy must be positive",
-}
+
+def _parameters() -> dict:
+    from .model import PARAMETERS  # the base parameters and every registered effect's
+
+    return PARAMETERS
+
+
+def physical_range(name: str) -> tuple:
+    """(low, high), inclusive, of a model parameter, from its :class:`fitting.effects.Parameter`
+    (the effect registry for effect parameters); unconstrained for names that are not parameters."""
+    p = _parameters().get(name)
+    return (-math.inf, math.inf) if p is None else tuple(p.physical_range)
 
 
 def chi2_limit(dof: int) -> float:
@@ -65,10 +66,12 @@ def unphysical(values: dict, names) -> list[str]:
     """Flags for fitted parameters outside their physical range."""
     flags = []
     for n in names:
-        lo, hi = PHYSICAL_RANGE.get(n, (-math.inf, math.inf))
+        lo, hi = physical_range(n)
         v = float(values[n])
         if not (lo <= v <= hi):
-            flags.append(f"{n} = {v:.4g} is unphysical: {UNPHYSICAL_REASON.get(n, f'outside [{lo:g}, {hi:g}]')}")
+            p = _parameters().get(n)
+            why = (p.unphysical_reason if p is not None else "") or f"outside [{lo:g}, {hi:g}]"
+            flags.append(f"{n} = {v:.4g} is unphysical: {why}")
     return flags
 
 

@@ -2,17 +2,20 @@
 data_synthetic/ (make_hidden.py: engine master curves of the data's own packings, seeds 5001 and
 5002, N = 120, step 0.03, noise sigma 0.002).
 
-The fitter uses its own packing realisations (seeds 11-13, N = 100, step 0.05), read from the
-cached master-curve file the `fitting discover` config names; the workflow never reads a
-truth.json: only these tests do, to score the answers."""
+The fitter uses its own packing realisations (seeds 11-13, N = 80, the engine's default step),
+from the `[simulation]` table of the cases' discover.toml, through fitting.production's keyed
+cache (simulated once per cache, i.e. once per CI job; every case shares them: the cache key
+holds the powder, not the sample's name). The workflow never reads a truth.json: only these
+tests do, to score the answers."""
 import json
 import math
 import pathlib
 
 import pytest
 
+from fitting import calibrate as cal
 from fitting.discover import discover
-from fitting.discover_cli import _masters_from_file
+from fitting.discover_cli import fitter_masters
 from fitting.measured import read_sample
 
 DATA = pathlib.Path(__file__).resolve().parent.parent / "data_synthetic"
@@ -23,7 +26,8 @@ SIGMA = 0.002
 
 @pytest.fixture(scope="module")
 def masters():
-    return _masters_from_file(DATA / "hidden_fitter_masters.json", [11, 12, 13], 100)
+    cfg = cal.load_config(DATA / "hidden_null_s101" / "discover.toml")
+    return fitter_masters(cfg, read_sample(cfg["data"]["sample"]).meta, log=None)
 
 
 def run(case, masters):

@@ -13,7 +13,6 @@ DATA = pathlib.Path(__file__).resolve().parent.parent / "data_synthetic"
 def _copy_case(tmp_path, case="temperature_lag"):
     d = tmp_path / f"hidden_{case}"
     shutil.copytree(DATA / f"hidden_{case}", d)
-    shutil.copy(DATA / "hidden_fitter_masters.json", tmp_path)
     (d / "truth.json").unlink()  # the workflow must not need it
     return d
 
@@ -47,8 +46,9 @@ def test_cli_bad_input_exits_2_with_one_line(tmp_path, capsys):
     assert "density_uncertainty" in err and len(err.splitlines()) == 1
     meta["density_uncertainty"] = 0.002
     (d / "sample.json").write_text(json.dumps(meta))
-    cfg = (d / "discover.toml").read_text().replace("n_particles = 100", "n_particles = 80")
-    (d / "discover.toml").write_text(cfg)  # cached curves made with another N are never served
+    cfg = (d / "discover.toml").read_text()
+    # a stored master-curve file is no longer an input: an old config naming one fails loudly
+    (d / "discover.toml").write_text(cfg.replace("[discover]", '[discover]\nmasters_file = "m.json"'))
     assert main(["discover", str(d / "discover.toml"), "--out", str(tmp_path / "x.json")]) == 2
     assert "masters_file" in capsys.readouterr().err
     (d / "discover.toml").write_text(cfg.replace("[discover]", "[discover]\nmargin_bik = 3"))

@@ -133,3 +133,16 @@ def test_config_keys_come_from_the_effects():
     assert v["tau"] == 0.0 and v["Q_g"] == 150e3 and v["k_g_ref"] == 0.0
     assert "rho_closure" not in v
     assert {p.config_key for e in fx.EFFECTS.values() for p in e.parameters.values()} <= cal.CONFIG_SECTIONS["initial"]
+
+
+def test_physical_ranges_come_from_the_registry():
+    """quality flags a value outside the Parameter's physical range of its effect (no second list)."""
+    from fitting import quality
+
+    for name, p in mdl.PARAMETERS.items():
+        assert quality.physical_range(name) == tuple(p.physical_range)
+    lo, hi = fx.EFFECTS["grain_growth"].parameters["k_g_ref"].physical_range
+    assert lo == 0.0 and quality.unphysical(dict(k_g_ref=-1e-5), ["k_g_ref"])  # not in any hand-kept list
+    assert not quality.unphysical(dict(k_g_ref=1e-5), ["k_g_ref"])
+    flag = quality.unphysical(dict(tau=-5.0), ["tau"])[0]
+    assert fx.EFFECTS["temperature_lag"].parameters["tau"].unphysical_reason in flag
