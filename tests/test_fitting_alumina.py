@@ -94,7 +94,13 @@ def test_discover_on_alumina_gives_a_verdict_consistent_with_its_own_numbers(dis
           f"{rep['gap_before']['held_out_rms_per_run']} -> {rep['gap_after']['held_out_rms_per_run']}; "
           f"chi2_red {rep['detection']['base']['chi2_reduced']:.1f} -> {rep['detection']['final']['chi2_reduced']:.1f}; "
           f"probes {rep['probes']['points_at']}; skipped {sorted(rep['skipped'])}")
+    print("best single held-out RMS per rate:", {k: round(v, 4) for k, v in best["held_out_rms_per_run"].items()},
+          "MSC:", {k: round(v["rms"], 4) for k, v in msc_held_out.items()}, "parameters:",
+          {k: (round(v["value"], 6), round(v["se"], 6)) for k, v in best["parameters"].items()})
     assert "anisotropy" in rep["skipped"]  # no strain columns: skipped cleanly
+    # with chi^2_red ~ 85 any effect that captures the structure beats the base by far (measured:
+    # the best by BIC cuts the pooled held-out RMS 8x); the naming margins then decide the verdict
+    assert best["beats_base"] and best["held_out_rms"] < 0.5 * rep["gap_before"]["held_out_rms"]
     # the base model does not describe the curves at the stated noise: detection must see it
     assert not rep["detection"]["base"]["consistent_with_noise"]
     if rep["verdict"] == VERDICTS[0]:
