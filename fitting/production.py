@@ -54,19 +54,20 @@ def resolve_n_particles(n, meta: dict) -> int:
     return DEFAULT_N_PARTICLES
 
 
-def packing_for_sample(meta: dict, seed: int, n: int | None = None):
+def packing_for_sample(meta: dict, seed: int, n: int | None = None, progress: bool = False):
     """A packing realisation of a sample description (JSON sidecar) with the fitter's own seed
-    and particle count ``n`` (see :func:`resolve_n_particles`)."""
+    and particle count ``n`` (see :func:`resolve_n_particles`); ``progress``: the packer's bar."""
     from jaxsinter.packing.generate import generate_packing, generate_porous_packing
 
     n = resolve_n_particles(n, meta)
     dist = dist_from_dict(meta["size_distribution"])
     f = meta.get("formers")
     if not f:
-        return generate_packing(dist, n=n, relative_density=float(meta["initial_relative_density"]), seed=int(seed))
+        return generate_packing(dist, n=n, relative_density=float(meta["initial_relative_density"]), seed=int(seed),
+                                progress=progress)
     pk, _ = generate_porous_packing(dist, dist_from_dict(f["size_distribution"]), float(f["volume_fraction"]),
                                     n_powder=n, relative_density=float(f["green_density_with_formers"]),
-                                    seed=int(seed))
+                                    seed=int(seed), progress=progress)
     return pk
 
 
@@ -203,7 +204,7 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
         if log:
             log(f"simulating {len(todo)} realisation(s) of {meta.get('sample')!r} (N={n}, seeds {todo}) "
                 f"to density {settings.stop_density:g} at {settings.T_ref_K:g} K")
-        packs = [packing_for_sample(meta, s, n) for s in todo]
+        packs = [packing_for_sample(meta, s, n, progress=bool(log)) for s in todo]
         t1 = time.time()
         T = settings.T_ref_K
         params = make_params(gamma_s=settings.gamma_s, log_delta_ref=np.log(1e-27), Q_b=1e5,
