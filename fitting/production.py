@@ -127,10 +127,13 @@ class EngineSettings:
 def source_files() -> list[tuple[str, pathlib.Path]]:
     """(name, path) of every .py file of the imported ``jaxsinter`` and ``fitting`` packages,
     located through ``__file__`` of modules the fitter imports (never the working directory)."""
-    import jaxsinter
+    import jaxsinter.core.engine
 
+    # the package folder from a module that has a file: a folder named jaxsinter in the working
+    # directory can make ``jaxsinter`` itself a namespace package without ``__file__``
+    jaxsinter_root = pathlib.Path(jaxsinter.core.engine.__file__).resolve().parents[1]
     out = []
-    for root in (pathlib.Path(jaxsinter.__file__).resolve().parent, pathlib.Path(__file__).resolve().parent):
+    for root in (jaxsinter_root, pathlib.Path(__file__).resolve().parent):
         out += [(f"{root.name}/{f.relative_to(root).as_posix()}", f) for f in sorted(root.rglob("*.py"))]
     return out
 
