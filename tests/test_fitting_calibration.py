@@ -19,14 +19,14 @@ independent porous seeds the RMS is dominated by the realisation spread (the por
 initial density alone varies by ~0.005 from seed to seed at N = 300, more at N = 80); it is
 reported (``-s``/stdout) and only checked against the prediction band and a loose bound.
 
-Measured (2 cores, engine of this revision): (a) Delta_ref/true = 1.0042 (GN SE 0.26 %),
+Measured on the data as first generated (commit 7ee2fbf; since regenerated at half the fitter's step): (a) Delta_ref/true = 1.0042 (GN SE 0.26 %),
 Q_b/true = 1.0048 (SE 0.51 kJ/mol), sigma 0.0019; (b) N_FIT = 80, seeds 11-13: ln Delta_ref
 +0.242 (1.28 se_total, seed spread 0.164), Q_b 106.5 kJ/mol (1.19 se_total); porous RMS with
 the own realisation 0.0021 (Delta_ref x2: 0.036), with independent seeds at N = 80 0.0104
 (Delta_ref x2: 0.053) - so RMS < 0.005 is not reachable with independent seeds at this N.
-The end densities of the noise-free data (made with the engine defaults of commit 7ee2fbf,
-max_delta_fraction 0.05, data_synthetic/make_data.py GENERATION_OPTIONS) are reproduced by the
-current engine at the same step within 0.0011 (regular) on the same packing.
+The end densities of the noise-free data (data_synthetic/make_data.py, GENERATION_OPTIONS: half
+the fitter's step, max_delta_fraction 0.025) are reproduced at the fitter's step on the same packing
+within 0.002 (asserted below).
 
 All simulations are shared through module-scoped fixtures (one ``simulate_batch`` per sample and
 seed set); the same N_FIT and seeds as notebooks/calibration.ipynb are used so that the notebook
@@ -119,9 +119,9 @@ def transfer_fit(truth, fitter_masters, samples):
 
 
 def test_own_realisation_reproduces_the_noise_free_data(truth, own_masters):
-    """The current engine reproduces the data generator's noise-free end densities on the same
-    packing (made by the engine of commit 7ee2fbf at the same step settings, max_delta_fraction
-    0.05): the engine changes since then do not matter at the noise level."""
+    """At the fitter's step the engine reproduces the data generator's noise-free end densities on
+    the same packing (made at half that step, make_data.GENERATION_OPTIONS): the step does not
+    matter at the noise level."""
     for m, sample in zip(own_masters, ("regular", "porous")):
         for run, v in truth["samples"][sample].items():
             rho = float(mdl.master_at_theta(m[0].arrays(), v["theta_end_m6_per_J"]))

@@ -115,8 +115,8 @@ def _wall_run(pk, pr, schedule, stop, opts) -> dict:
 
 def size_ratio_rows(ratios=(1, 2, 4, 8)) -> list:
     """(e): rows per size ratio and step scheme (steps, CG iterations per step, warm wall)."""
-    from .packing import generate_packing
-    from .size_distribution import SizeDistribution
+    from ..packing.generate import generate_packing
+    from ..core.size_distribution import SizeDistribution
 
     T = 1323.15
     pr = P.params_from_materials([P.COPPER], T_ref_K=T, eta=0.01)
@@ -135,13 +135,27 @@ def size_ratio_rows(ratios=(1, 2, 4, 8)) -> list:
 
 def alumina_row() -> dict:
     """(f): the issue-16 alumina realisation to 0.95 at the defaults."""
-    from .io_packing import load_packing
+    from ..io.packing_file import load_packing
 
-    path = Path(__file__).resolve().parents[1] / "tests" / "data" / "alumina_lognormal_n120.h5"
+    path = Path(__file__).resolve().parents[2] / "tests" / "data" / "alumina_lognormal_n120.h5"  # in the checkout
     T = 1773.0
     pr = P.params_from_materials([P.ALUMINA], T_ref_K=T, eta=0.01)
     return {"packing": "tests/data/alumina_lognormal_n120.h5", "N": 120, "T_K": T,
             **_wall_run(load_packing(path), pr, isothermal(T, 1e12), StopCondition(density=0.95), StepOptions())}
+
+
+def copper_row(n: int = 120) -> dict:
+    """(g): the Cu packing of the same N as the alumina row, to the same density 0.95 at the defaults
+    (the regular synthetic powder: lognormal d50 35 µm, sigma 0.35, 15-63 µm, green 0.64, seed 11)."""
+    from ..core.size_distribution import SizeDistribution
+    from ..packing.generate import generate_packing
+
+    T = 1323.0
+    pk = generate_packing(SizeDistribution.lognormal(35.0, 0.35, truncate_um=(15.0, 63.0)), n=n,
+                          relative_density=0.64, seed=11)
+    pr = P.params_from_materials([P.COPPER], T_ref_K=T, eta=0.01)
+    return {"packing": "lognormal d50 35 um, sigma 0.35, 15-63 um, seed 11", "N": n, "T_K": T,
+            **_wall_run(pk, pr, isothermal(T, 1e12), StopCondition(density=0.95), StepOptions())}
 
 
 def run(quick: bool = False) -> dict:
@@ -188,5 +202,6 @@ def run(quick: bool = False) -> dict:
     out["size_ratio_to_0.70"] = size_ratio_rows((1, 8) if quick else (1, 2, 4, 8))
     if not quick:
         out["alumina_n120_to_0.95"] = alumina_row()
+        out["copper_n120_to_0.95"] = copper_row()
     out["peak_rss_MB"] = peak_rss_mb()
     return out
