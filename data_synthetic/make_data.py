@@ -13,10 +13,12 @@ What it does (docs/physics.md sections 1, 2 and 6):
 * each sample is sintered with the engine (one ``simulate_batch`` per sample) under its
   schedules, and the relative density (plus axial/radial log strains) is sampled at
   80 equally spaced times with Gaussian noise (sigma 0.002 in density, 0.0007 in strain);
-* step settings: ``GENERATION_OPTIONS`` below, the engine defaults of the commit that made the
-  committed files (7ee2fbf: max_delta_fraction 0.05, cg_tol 1e-6, rotations on, no neck moments).
-  The fitter's default step (data_synthetic/calibrate.toml) is the same 0.05; what keeps the fit
-  from reproducing the data's discretisation is its own N and packing seeds, not the step.
+* step settings: ``GENERATION_OPTIONS`` below: half the fitter's step (max_delta_fraction 0.025
+  against the 0.05 of data_synthetic/calibrate.toml), the other fields the engine defaults (neck
+  moments on, cg_tol 1e-6, the packing-radius step floor), so the data carry neither the fitter's
+  discretisation nor its packing realisations or N;
+* the sample descriptions (regular.json, porous.json) state the powder, the green density and the
+  noise, as a measured sample would; the data's N and seeds are in ground_truth.json only.
 
 Ground truth: Cu handbook values (gamma_s 1.72 J/m^2, psi 146 deg, Q_b 105 kJ/mol, eta 0.01)
 except Delta_ref: with grain-boundary diffusion alone the handbook Delta_b(1323 K) = 2.37e-28
@@ -49,7 +51,7 @@ from jaxsinter.core.params import COPPER, delta_b, make_params  # noqa: E402
 from jaxsinter.core.schedule import from_segments, isothermal  # noqa: E402
 from jaxsinter.run.control import StopCondition  # noqa: E402
 from jaxsinter.run.simulate import simulate_batch  # noqa: E402
-from jaxsinter.core.size_distribution import SizeDistribution  # noqa: E402
+from jaxsinter.core.size_distribution import distribution_from_description as dist_from_dict  # noqa: E402
 
 T_REF_K = 1323.0
 DELTA_FACTOR = 25.0
@@ -58,7 +60,7 @@ NOISE_STRAIN = 0.0007
 N_TIMES = 80
 NOISE_SEED = 7
 SEEDS = {"regular": 1001, "porous": 2001}
-GENERATION_OPTIONS = StepOptions(max_delta_fraction=0.05, cg_tol=1e-6, rotations=True, neck_bending=False)
+GENERATION_OPTIONS = StepOptions(max_delta_fraction=0.025)
 
 POWDER = dict(kind="lognormal", quantity="diameter", median_um=35.0, sigma=0.35, truncate_um=[15.0, 63.0])
 FORMER = dict(kind="uniform", quantity="diameter", low_um=40.0, high_um=63.0)
@@ -69,17 +71,6 @@ SCHEDULES = {
     "iso1323": dict(T_start_K=1323.0, segments=[{"hold_s": 3600.0}]),
 }
 RUNS = {"regular": ["ramp5", "ramp20", "iso1323"], "porous": ["ramp5", "iso1323"]}
-
-
-def dist_from_dict(d: dict) -> SizeDistribution:
-    d = dict(d)
-    kind = d.pop("kind")
-    if kind == "lognormal":
-        return SizeDistribution.lognormal(d["median_um"], d["sigma"], quantity=d["quantity"],
-                                          truncate_um=d.get("truncate_um"))
-    if kind == "uniform":
-        return SizeDistribution.uniform(d["low_um"], d["high_um"], quantity=d["quantity"])
-    raise ValueError(kind)
 
 
 def schedule_of(spec: dict):
@@ -110,6 +101,7 @@ def main(argv=None):
                  T_ref_K=T_REF_K, gamma_s_J_m2=COPPER.gamma_s, psi_deg=COPPER.psi_deg, eta=0.01,
                  delta_factor_over_handbook=DELTA_FACTOR, packing_seeds=SEEDS, noise_seed=NOISE_SEED,
                  noise_sigma_density=NOISE_DENSITY, noise_sigma_strain=NOISE_STRAIN, n_particles=args.n,
+                 step_options={k: v for k, v in GENERATION_OPTIONS._asdict().items() if k != "dt_max_s"},
                  samples={})
     for sample, seed in SEEDS.items():
         t0 = time.time()
@@ -148,7 +140,7 @@ def main(argv=None):
         side = dict(sample=sample, material="Cu", description=(
             "regular Cu powder compact" if formers is None else
             "porous Cu: powder compacted with 10 vol % NaCl pore formers, formers dissolved"),
-            size_distribution=POWDER, n_particles=int(pk.n), initial_relative_density=float(pk.relative_density),
+            size_distribution=POWDER, initial_relative_density=float(pk.relative_density),
             formers=formers, density_uncertainty=NOISE_DENSITY, runs=runs,
             columns=dict(time_s="s", temperature_K="K (sample thermocouple)", relative_density="1",
                          strain_axial="1 (log strain)", strain_radial="1 (log strain)"))
