@@ -45,6 +45,17 @@ def test_pure_pm_contacts_stall_and_the_error_names_the_holding_pairs(alumina):
 
 
 @pytest.mark.slow
+def test_default_run_of_the_alumina_powder_reaches_095_without_a_stall(alumina):
+    """Issue 16's must-show: the realisation that stalled at the former defaults (0.587 -> 0.593
+    in 14 min) reaches 0.95 at today's defaults under the stall check, in no more steps than the
+    5 989 that neck moments alone needed (measured: 5 012 with the packing-radius step floor)."""
+    pk, pr = alumina
+    res = _run(pk, pr, StepOptions(), 20_000)
+    assert res.observables["relative_density"][-1] >= 0.95 - 1e-6
+    assert res.n_steps <= 5_989, res.n_steps
+
+
+@pytest.mark.slow
 def test_default_neck_moments_do_not_stall_the_same_powder(alumina):
     """The same packing at the defaults (neck moments on) runs its 300 steps under the same check
     and densifies; the steps are set by necks growing at their own pace (median excess < 3)."""
