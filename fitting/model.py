@@ -250,6 +250,6 @@ def observe_at_theta(master: dict, theta, T, T0, p: dict, effects, with_strains:
 # Packings and engine runs for the master curves: fitting/production.py
 # --------------------------------------------------------------------------------------------
 from .production import (  # noqa: E402,F401  (re-exported for existing callers)
-    EngineSettings, default_cache_dir, dist_from_dict, engine_source_hash, packing_for_sample,
+    EngineSettings, default_cache_dir, dist_from_dict, packing_for_sample,
     simulate_master_curves, source_hash,
 )

@@ -155,9 +155,6 @@ def source_hash() -> str:
     return h.hexdigest()[:16]
 
 
-engine_source_hash = source_hash  # the name used before every source file was hashed
-
-
 def default_cache_dir() -> str:
     return os.environ.get("JAXSINTER_FITTING_CACHE", str(pathlib.Path.home() / ".cache" / "jaxsinter" / "fitting"))
 

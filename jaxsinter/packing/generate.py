@@ -120,6 +120,14 @@ def _check_overlap(target_overlap_fraction):
     return f
 
 
+def _check_volume_fraction(value, field, why=""):
+    """A volume fraction in [0, 0.5) (a fraction, not percent), else InputError naming ``field``."""
+    f = float(value)
+    if not (np.isfinite(f) and 0.0 <= f < 0.5):
+        raise InputError(field, f, f"must be in [0, 0.5) (a fraction, not percent{why})")
+    return f
+
+
 def _check_seed(seed):
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise InputError("seed", seed, "seed must be a non-negative integer")
@@ -239,10 +247,8 @@ def generate_porous_packing(powder_dist: SizeDistribution, former_dist: SizeDist
     former_dist = _check_dist(former_dist, "former_dist")
     seed = _check_seed(seed)
     ov = _check_overlap(target_overlap_fraction)
-    fv = float(former_volume_fraction)
-    if not (np.isfinite(fv) and 0.0 <= fv < 0.5):
-        raise InputError("former_volume_fraction", fv, "must be in [0, 0.5) (a fraction, not percent; "
-                         "above 100 % is impossible and above 50 % the metal does not percolate reliably)")
+    fv = _check_volume_fraction(former_volume_fraction, "former_volume_fraction",
+                                "; above 100 % is impossible and above 50 % the metal does not percolate reliably")
     rng = np.random.default_rng(seed)
     if n_powder is None and cell_size_um is not None:
         L = float(cell_size_um)
@@ -361,9 +367,7 @@ def generate_mlcc_layer(ni_dist: SizeDistribution, bt_dist: SizeDistribution,
     bt_dist = _check_dist(bt_dist, "bt_dist")
     seed = _check_seed(seed)
     ov = _check_overlap(target_overlap_fraction)
-    fa = float(bt_additive_volume_fraction)
-    if not (np.isfinite(fa) and 0.0 <= fa < 0.5):
-        raise InputError("bt_additive_volume_fraction", fa, "must be in [0, 0.5) (a fraction, not percent)")
+    fa = _check_volume_fraction(bt_additive_volume_fraction, "bt_additive_volume_fraction")
     if fa > 0:
         additive_dist = _check_dist(additive_dist, "additive_dist")
     t_ni = _thickness_um(ni_thickness_um, ni_thickness_diameters, ni_dist, "ni_thickness")
