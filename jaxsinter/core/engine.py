@@ -20,6 +20,13 @@ largest that satisfies all of
 With one Arrhenius mechanism every velocity is Delta_b(T) times a function of the
 configuration, so the path in Theta does not depend on the schedule (Master Sintering
 Curve), and this scheme keeps that property exactly: the schedule only maps Theta to t.
+Trapped gas (``RunData.gas_*``, :mod:`jaxsinter.core.gas`) adds the pressure p_gas(rho) of the
+closed pores to the stress-controlled diagonal of the applied stress. Per unit Theta the rate
+problem balances forces that do not depend on temperature (sintering forces, stresses) against
+drags proportional to 1 / Delta_b, so the path in Theta stays schedule-independent as long as the
+added stress depends on the configuration only: p_gas(rho) does. The gas pressure is not
+Arrhenius; a p_gas that followed the temperature (p ~ T at fixed pore volume, left out here) or
+the time would make the path depend on the schedule.
 
 Why this step (measured; Cu, 1323 K, to density 0.70, lognormal sigma 1.0 about a 30 µm median
 truncated at size ratios 1-8, N = 100; notebooks/engine_checks/size_ratio_steps.py and
@@ -68,7 +75,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import contact
+from . import contact, gas
 from . import rate_problem as rp
 from .params import R_GAS, SinterParams, log_delta_b_centred
 from .particles import relative_density
@@ -101,7 +108,9 @@ class RunData(NamedTuple):
     sigma_ext (6,) Pa tension positive; strain_rate (Ks,6) 1/s for prescribed components at
     times strain_rate_t (Ks,) s, linear in between and constant beyond;
     H0 (3,3) m initial cell; r_contact, skin (m) neighbour-list cutoff and skin;
-    opened_outside: ever-touching pairs that are no longer in the list (host count).
+    opened_outside: ever-touching pairs that are no longer in the list (host count);
+    gas_closure_density (1), gas_closure_pressure (Pa): trapped gas in closed pores
+    (:mod:`jaxsinter.core.gas`); None (the default) = no gas, the step without the gas term.
     """
 
     radii: jnp.ndarray
@@ -118,6 +127,8 @@ class RunData(NamedTuple):
     r_contact: jnp.ndarray
     skin: jnp.ndarray
     opened_outside: jnp.ndarray
+    gas_closure_density: jnp.ndarray | None = None
+    gas_closure_pressure: jnp.ndarray | None = None
 
 
 class State(NamedTuple):
@@ -216,7 +227,11 @@ def make_step(opts: StepOptions):
         n_active = jnp.sum(c.active)
         eps = rp.regularisation(c, N, opts.regularisation)
         ones = jnp.ones(6, dtype)
-        b = rp.rhs(c, N, L_ref, volume, data.sigma_ext, data.free_mask, opts.rotations)
+        sigma_ext = data.sigma_ext
+        if data.gas_closure_pressure is not None:  # closed-pore gas: a tension on the free diagonal
+            sigma_ext = sigma_ext + gas.gas_stress_voigt(rho, data.gas_closure_density, data.gas_closure_pressure,
+                                                         data.free_mask)
+        b = rp.rhs(c, N, L_ref, volume, sigma_ext, data.free_mask, opts.rotations)
         # prescribed strain-rate components, per unit Theta
         rate_now = jax.vmap(lambda col: jnp.interp(state.t, data.strain_rate_t, col), in_axes=1)(data.strain_rate)
         e_fixed = rate_now * (1.0 - data.free_mask) * L_ref / D_ref
@@ -282,7 +297,7 @@ def make_step(opts: StepOptions):
             spin_sq = spin_sq + jnp.sum(omega * rp.neck_moment(omega, c))
         dissipation = (jnp.sum(g * rp.apply_damping(g, c)) + jnp.sum(eps_p * u.w**2) + spin_sq
                        + eps_cell * jnp.sum((u.e * data.free_mask) ** 2)) * D_ref
-        power = (jnp.sum(-c.f_s * ddelta) + volume * jnp.sum(data.sigma_ext * sym_weights(dtype) * u.e / L_ref)) * D_ref
+        power = (jnp.sum(-c.f_s * ddelta) + volume * jnp.sum(sigma_ext * sym_weights(dtype) * u.e / L_ref)) * D_ref
         lengths = jnp.linalg.norm(state.H, axis=0)
         lengths0 = jnp.linalg.norm(data.H0, axis=0)
         a = contact.neck_radius(c.a_sq, c.active)

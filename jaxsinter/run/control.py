@@ -51,6 +51,9 @@ class CellControl:
       strain_rate_times_s + strain_rate_history_per_s: a piecewise-linear history of the
         prescribed strain rates: times (K,) in s and rates (K, 6) in 1/s (e.g. the free shrinkage
         of the layers that constrain a film); constant beyond the last time.
+      gas_closure_density, gas_closure_pressure_Pa: gas trapped in the pores that close at this
+        relative density, at this pressure (Pa); from there on its Boyle's-law pressure adds a
+        tension on the stress-controlled diagonal (:mod:`jaxsinter.core.gas`). None: no gas.
     """
 
     stress_controlled: tuple = (True,) * 6
@@ -58,6 +61,8 @@ class CellControl:
     strain_rate_per_s: tuple = (0.0,) * 6
     strain_rate_times_s: tuple = ()
     strain_rate_history_per_s: tuple = ()
+    gas_closure_density: float | None = None
+    gas_closure_pressure_Pa: float = 0.0
 
     @staticmethod
     def free() -> "CellControl":
@@ -85,6 +90,17 @@ class CellControl:
             return t, r
         r = np.asarray(self.strain_rate_per_s, float)
         return np.array([0.0]), r[None, :]
+
+    def gas_arrays(self, dtype):
+        """(closure density, closure pressure Pa) as arrays; (1, 0): no gas (a null)."""
+        if self.gas_closure_density is None:
+            return jnp.asarray(1.0, dtype), jnp.asarray(0.0, dtype)
+        rc, pc = self.gas_closure_density, self.gas_closure_pressure_Pa
+        if not 0 < rc < 1:
+            raise InputError("cell.gas_closure_density", rc, "relative density must be in (0, 1)")
+        if not (np.isfinite(pc) and pc >= 0):
+            raise InputError("cell.gas_closure_pressure_Pa", pc, "must be a finite pressure >= 0 Pa")
+        return jnp.asarray(float(rc), dtype), jnp.asarray(float(pc), dtype)
 
     def arrays(self, dtype):
         return (jnp.asarray(np.array(self.stress_controlled, dtype=float), dtype),

@@ -164,9 +164,12 @@ def _run_data(packings, schedules, cells, stops, geo: NeighbourGeometry, dtype) 
     K = max(len(s.times_s) for s in schedules)
     hist = [c.history() for c in cells]
     Kr = max(h[0].size for h in hist)
+    # gas arrays for every variant when one has gas (a batch stacks one structure); else None
+    any_gas = any(c.gas_closure_density is not None for c in cells)
     out = []
     for pk, sched, cell, stop, h in zip(packings, schedules, cells, stops, hist):
         fm, se = cell.arrays(dtype)
+        rc, pc = cell.gas_arrays(dtype) if any_gas else (None, None)
         rt, rv = _pad_rows(h[0], h[1], Kr)
         st_t, st_T = _pad_rows(sched.times_s, sched.temperatures_K, K)
         out.append(RunData(
@@ -176,7 +179,8 @@ def _run_data(packings, schedules, cells, stops, geo: NeighbourGeometry, dtype) 
             rho_stop=jnp.asarray(stop.density if stop.density is not None else 2.0, dtype),
             free_mask=fm, sigma_ext=se, strain_rate=jnp.asarray(rv, dtype), strain_rate_t=jnp.asarray(rt, dtype),
             H0=jnp.asarray(pk.cell_m, dtype), r_contact=jnp.asarray(geo.r_contact_m, dtype),
-            skin=jnp.asarray(geo.skin_m, dtype), opened_outside=jnp.asarray(0, jnp.int32)))
+            skin=jnp.asarray(geo.skin_m, dtype), opened_outside=jnp.asarray(0, jnp.int32),
+            gas_closure_density=rc, gas_closure_pressure=pc))
     return out
 
 
