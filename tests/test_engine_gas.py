@@ -93,9 +93,11 @@ def sintering_stress(packings):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason=(
-    "measured, not yet understood: run from the green packing, the gas run stops AT closure (rho_end 0.7000 for "
-    "rho_c 0.70, 0.7200 for rho_c 0.72) although p_c is 3 % below the sintering stress measured at the gas-free "
-    "configuration at closure; started from the gas-free packing at 0.715 it densifies past closure"))
+    "measured: the gas run stops AT closure, not at the rho_inf of the gas-free Sigma_s(rho) (rho_end 0.7000 for "
+    "rho_c 0.70, 0.7200 for rho_c 0.72, p_c 3 % below Sigma_s at closure): it densifies past closure at a few % of "
+    "the free rate (0.72007 -> 0.72018 in 140 s, no contact opened), then returns to closure (0.72005 at 4000 s) "
+    "as the configuration evolves at near-constant density: Sigma_s on the gas path is not the free-path "
+    "Sigma_s(rho)"))
 def test_gas_stops_free_sintering_at_the_balance(packing, free_runs):
     rho_grid = np.array([r.final_packing.relative_density for r in free_runs])
     sig = sintering_stress([r.final_packing for r in free_runs])
