@@ -1,0 +1,88 @@
+"""Representative volume of the regular Cu powder: how the reduced time to a density varies with N.
+
+    python notebooks/engine_checks/representative_volume.py [--n 100 200 400 800] [--seeds 1 2 3]
+
+For each particle count N and packing seed: one free-sintering engine run (isothermal 1323 K, the
+default StepOptions, neck moments on) of the regular powder of data_synthetic/regular.json (lognormal
+in diameter, median 35 um, sigma 0.35, truncated 15-63 um, green density 0.64) to density 0.85, and
+the reduced time ln Theta at which it reaches 0.70, 0.75, 0.80 and 0.85. A calibration of Delta_ref
+on one master curve inherits its error in ln Theta one for one (the surrogate maps Theta = int
+Delta_b dt, so a curve that needs 10 % more Theta to a density fits a Delta_ref 10 % higher). So
+per N: the seed spread (sample standard deviation of ln Theta over seeds, at each density) is the
+seed-to-seed scatter of a one-seed fit, the spread / sqrt(n_seeds) that of an n-seed fit, and the
+mean shift against the largest N estimates the finite-size bias. Writes a JSON table next to this
+script (``representative_volume.json``) with the wall times (on whatever machine runs it).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import numpy as np  # noqa: E402
+
+ROOT = pathlib.Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+
+from fitting.production import packing_for_sample  # noqa: E402
+from jaxsinter.core.params import make_params  # noqa: E402
+from jaxsinter.core.schedule import isothermal  # noqa: E402
+from jaxsinter.run.control import CellControl, StopCondition  # noqa: E402
+from jaxsinter.run.simulate import simulate  # noqa: E402
+
+DENSITIES = (0.70, 0.75, 0.80, 0.85)
+PARAMS = make_params(gamma_s=1.72, log_delta_ref=np.log(1e-27), Q_b=105e3, psi_rad=np.deg2rad(146.0), eta=0.01,
+                     T_ref_K=1323.0)
+
+
+def one_run(meta, n, seed):
+    t0 = time.time()
+    pk = packing_for_sample(meta, seed, n)
+    t_pack = time.time() - t0
+    r = simulate(pk, PARAMS, isothermal(1323.0, 1e12), CellControl.free(), StopCondition(density=DENSITIES[-1] + 1e-3))
+    o = r.observables
+    lnth = [float(np.log(np.interp(d, o["relative_density"], o["theta"]))) for d in DENSITIES]
+    return dict(n=n, seed=seed, rho0=float(pk.relative_density), n_steps=int(r.n_steps), ln_theta=lnth,
+                wall_pack_s=t_pack, wall_run_s=time.time() - t0 - t_pack)
+
+
+def summarise(rows):
+    out = {}
+    ns = sorted({r["n"] for r in rows})
+    ref = np.mean([r["ln_theta"] for r in rows if r["n"] == ns[-1]], axis=0)
+    for n in ns:
+        x = np.array([r["ln_theta"] for r in rows if r["n"] == n])
+        out[str(n)] = dict(n_seeds=len(x), mean_ln_theta=x.mean(0).tolist(),
+                           seed_spread=(x.std(0, ddof=1) if len(x) > 1 else np.full(x.shape[1], np.nan)).tolist(),
+                           shift_vs_largest_n=(x.mean(0) - ref).tolist())
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[100, 200, 400, 800])
+    ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
+    ap.add_argument("--out", default=str(pathlib.Path(__file__).with_suffix(".json")))
+    a = ap.parse_args(argv)
+    meta = json.loads((ROOT / "data_synthetic" / "regular.json").read_text())
+    rows = []
+    for n in a.n:
+        for s in a.seeds:
+            rows.append(one_run(meta, n, s))
+            r = rows[-1]
+            print(f"N {n} seed {s}: rho0 {r['rho0']:.4f}, {r['n_steps']} steps, ln Theta at {DENSITIES} = "
+                  f"{np.round(r['ln_theta'], 4).tolist()}, {r['wall_run_s']:.0f} s", flush=True)
+            pathlib.Path(a.out).write_text(json.dumps(dict(densities=DENSITIES, rows=rows, summary=summarise(rows)),
+                                                      indent=1))
+    for n, v in summarise(rows).items():
+        print(f"N {n}: seed spread of ln Theta {np.round(v['seed_spread'], 4).tolist()}, shift vs largest N "
+              f"{np.round(v['shift_vs_largest_n'], 4).tolist()}")
+
+
+if __name__ == "__main__":
+    main()
