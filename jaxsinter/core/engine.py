@@ -75,7 +75,7 @@ import jax
 import jax.numpy as jnp
 from jax import lax
 
-from . import contact, gas
+from . import contact, gas, grain_growth
 from . import rate_problem as rp
 from .params import R_GAS, SinterParams, log_delta_b_centred
 from .particles import relative_density
@@ -132,12 +132,14 @@ class RunData(NamedTuple):
 
 
 class State(NamedTuple):
-    """Differentiable state: fractional positions s (N,3), cell H (3,3) m, time t (s), Theta (m^6/J)."""
+    """Differentiable state: fractional positions s (N,3), cell H (3,3) m, time t (s), Theta (m^6/J),
+    coarsening (G/G0)^3 - 1 (1, :mod:`jaxsinter.core.grain_growth`; None is read as 0)."""
 
     s: jnp.ndarray
     H: jnp.ndarray
     t: jnp.ndarray
     theta: jnp.ndarray
+    coarsening: jnp.ndarray | None = None
 
 
 class Aux(NamedTuple):
@@ -187,7 +189,8 @@ def make_step(opts: StepOptions):
         T, slope, t_next = schedule_segment(state.t, data.sched_t, data.sched_T)
         lnD = log_delta(T, params)  # (M, M)
         ln_ref = lnD[0, 0]
-        D_ref = jnp.exp(ln_ref)
+        growth = GrowthMap(params, state, T, slope)
+        D_ref = jnp.exp(ln_ref) * growth.factor(0.0)  # dTheta/dt now (m^6 J^-1 s^-1)
         rho = relative_density(state.H, data.radii)
         volume = jnp.abs(jnp.linalg.det(state.H))
         frozen = aux.frozen | skin_exhausted(state.s, state.H, aux.s_ref, aux.H_ref, data.r_contact, data.skin)
@@ -217,9 +220,9 @@ def make_step(opts: StepOptions):
         dt_break = t_next - state.t
         dt_stop = data.t_end - state.t
 
-        # Simpson quadrature of Delta_ref over a step of length tau (T linear within it)
+        # Simpson quadrature of dTheta/dt = Delta_ref (G0/G)^4 over a step of length tau (T linear within it)
         def D_at(tau):
-            return jnp.exp(log_delta(T + slope * tau, params)[0, 0])
+            return jnp.exp(log_delta(T + slope * tau, params)[0, 0]) * growth.factor(tau)
 
         def simpson(tau):
             return tau / 6.0 * (D_at(0.0) + 4.0 * D_at(0.5 * tau) + D_at(tau))
@@ -264,7 +267,8 @@ def make_step(opts: StepOptions):
         dg = dg * dth / simpson(dg)
         dg = dg * dth / simpson(dg)
         dt_geo = jnp.where(finite, dg, jnp.inf)
-        limits = jnp.stack([dt_geo, dt_T1, dt_T2, dt_break, dt_stop, jnp.asarray(opts.dt_max_s, dtype)])
+        limits = jnp.stack([dt_geo, dt_T1, dt_T2, dt_break, dt_stop, jnp.asarray(opts.dt_max_s, dtype),
+                            growth.max_step(opts.max_dln_delta)])
         dt = jnp.min(limits)
         dt = jnp.where(idle, 0.0, dt)
         limit = step_limit(jnp.argmin(limits), dtheta_pair <= dtheta_skin, c, k_pair, k_fast, ddelta, pair_coeff,
@@ -282,7 +286,7 @@ def make_step(opts: StepOptions):
         t_new = jnp.where(dt == dt_break, t_next, state.t + dt)
         t_new = jnp.where(dt == dt_stop, data.t_end, t_new)
         t_new = jnp.where(idle, state.t, t_new)
-        new_state = State(s_new, H_new, t_new, state.theta + dtheta)
+        new_state = State(s_new, H_new, t_new, state.theta + dtheta, growth.advance(jnp.where(idle, 0.0, dt)))
 
         ever = jnp.where(idle, aux.ever, aux.ever | c.active)
         new_aux = Aux(u, ever, aux.s_ref, aux.H_ref, done, frozen, aux.steps + jnp.where(idle, 0, 1))
@@ -321,11 +325,55 @@ def make_step(opts: StepOptions):
             cg_iterations=info.iterations,
             cg_residual=info.residual,
             dt_s=dt,
+            grain_size_ratio=grain_growth.size_ratio(growth.s0),
             **limit,
         )
         return new_state, new_aux, record
 
     return step
+
+
+class GrowthMap:
+    """Grain growth over one step (:mod:`jaxsinter.core.grain_growth`), or its null without it.
+
+    s(tau) = s0 + int_0^tau k_g(T + slope t') dt' along the step (Simpson), the factor
+    (1 + s)^(-4/3) on dTheta/dt, and the longest step over which ln k_g and ln(1 + s) change by at
+    most ``max_dln`` (the Arrhenius bound of the step: Simpson's rule for Theta then stays as exact
+    as without growth). Without ``params.grain`` every method is the exact null: factor 1, no
+    limit, s unchanged (None stays None: a State without the field keeps its structure).
+    """
+
+    def __init__(self, params: SinterParams, state: State, T, slope):
+        self.grain, self.T_ref, self.T, self.slope = params.grain, params.T_ref, T, slope
+        self.state_s = state.coarsening
+        self.s0 = jnp.zeros_like(T) if state.coarsening is None else state.coarsening
+        if self.grain is not None and state.coarsening is None:
+            raise ValueError("State.coarsening must be set when the parameters carry grain growth")
+
+    def _k(self, tau):
+        return grain_growth.coarsening_rate(self.T + self.slope * tau, self.grain, self.T_ref)
+
+    def coarsening(self, tau):
+        if self.grain is None:
+            return self.s0
+        return self.s0 + tau / 6.0 * (self._k(0.0) + 4.0 * self._k(0.5 * tau) + self._k(tau))
+
+    def factor(self, tau):
+        if self.grain is None:
+            return 1.0
+        return grain_growth.rate_factor(self.coarsening(tau))
+
+    def max_step(self, max_dln):
+        if self.grain is None:
+            return jnp.asarray(jnp.inf, self.T.dtype)
+        dlnk_dt = jnp.abs(self.slope * self.grain.Q_g / (R_GAS * self.T**2))
+        dln1s_dt = self._k(0.0) / (1.0 + self.s0)
+        rate = jnp.maximum(dlnk_dt, dln1s_dt)
+        return jnp.where(rate > 0, max_dln / jnp.where(rate > 0, rate, 1.0), jnp.inf)
+
+    def advance(self, dt):
+        """s at the end of a step of dt (s)."""
+        return None if self.state_s is None else self.coarsening(dt)
 
 
 def step_floor_radius(c: rp.Contacts, radii, packing_floor: bool):
@@ -352,7 +400,8 @@ def geometric_limits(ddelta, c: rp.Contacts, floor_radius, max_fraction, floor_f
 
 
 # What sets a step (record ``limit_kind``): codes and names, in the order of the step's limits.
-LIMIT_KINDS = ("neck", "gap", "displacement", "arrhenius", "arrhenius_ratio", "breakpoint", "end", "dt_max")
+LIMIT_KINDS = ("neck", "gap", "displacement", "arrhenius", "arrhenius_ratio", "breakpoint", "end", "dt_max",
+               "grain_growth")
 
 
 def step_limit(which, by_pair, c: rp.Contacts, k_pair, k_fast, ddelta, pair_coeff, materials, floor_fraction):

@@ -40,10 +40,13 @@ class SinterParams(NamedTuple):
     Attributes:
       pair: :class:`PairParams`, (M, M) leaves.
       T_ref: reference temperature of the centred Arrhenius law (K), scalar.
+      grain: :class:`~jaxsinter.core.grain_growth.GrainGrowth` (coarsening rate 1/s and activation
+        energy J/mol), or None: no grain growth (the engine's step is then the one without it).
     """
 
     pair: PairParams
     T_ref: jnp.ndarray
+    grain: "GrainGrowth | None" = None  # noqa: F821 (core.grain_growth imports this module)
 
 
 class Material(NamedTuple):
@@ -100,8 +103,9 @@ def _sym(x, M):
 
 
 def make_params(*, gamma_s, log_delta_ref, Q_b, psi_rad, eta, T_ref_K, n_materials: int = 1,
-                dtype=jnp.float64) -> SinterParams:
-    """Build :class:`SinterParams` from scalars or (M, M) arrays (SI, psi in rad), validated."""
+                dtype=jnp.float64, grain=None) -> SinterParams:
+    """Build :class:`SinterParams` from scalars or (M, M) arrays (SI, psi in rad), validated;
+    ``grain``: a :class:`~jaxsinter.core.grain_growth.GrainGrowth` (make_grain_growth) or None."""
     M = int(n_materials)
     leaves = {}
     for name, v in dict(gamma_s=gamma_s, log_delta_ref=log_delta_ref, Q_b=Q_b, psi=psi_rad, eta=eta).items():
@@ -121,7 +125,7 @@ def make_params(*, gamma_s, log_delta_ref, Q_b, psi_rad, eta, T_ref_K, n_materia
     if not (np.isfinite(T_ref) and T_ref > 0):
         raise InputError("T_ref_K", T_ref, "reference temperature must be > 0 K")
     pair = PairParams(**{k: jnp.asarray(v, dtype=dtype) for k, v in leaves.items()})
-    return SinterParams(pair=pair, T_ref=jnp.asarray(T_ref, dtype=dtype))
+    return SinterParams(pair=pair, T_ref=jnp.asarray(T_ref, dtype=dtype), grain=grain)
 
 
 def params_from_materials(materials, T_ref_K: float, eta: float = 0.01, pair_overrides=None,

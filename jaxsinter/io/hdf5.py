@@ -29,12 +29,14 @@ import numpy as np
 
 from ..errors import InputError
 from .packing_file import read_packing, write_packing
+from ..core.grain_growth import GrainGrowth
 from ..core.params import PairParams, SinterParams
 from ..core.particles import Packing
 
 FORMAT = "jaxsinter-run-1"
 VARIABLE = None  # checkpoint_spec shape for a variable-length 1-D int64 entry (only the last is kept)
-PAIR_UNITS = {"gamma_s": "J/m^2", "log_delta_ref": "ln(m^6 J^-1 s^-1)", "Q_b": "J/mol", "psi": "rad", "eta": "1"}
+PAIR_UNITS = {"gamma_s": "J/m^2", "log_delta_ref": "ln(m^6 J^-1 s^-1)", "Q_b": "J/mol", "psi": "rad", "eta": "1",
+              "grain_k_ref": "1/s", "grain_Q_g": "J/mol"}
 T_REF_UNIT = "K"
 OBSERVABLE_CHUNK = 1024
 
@@ -47,13 +49,19 @@ def params_to_arrays(params: SinterParams) -> dict[str, np.ndarray]:
     """The leaves of ``params`` as float64 numpy arrays, by leaf name (see PAIR_UNITS, T_ref)."""
     leaves = {name: np.asarray(getattr(params.pair, name), dtype=np.float64) for name in PairParams._fields}
     leaves["T_ref"] = np.asarray(params.T_ref, dtype=np.float64)
+    if params.grain is not None:
+        leaves.update({f"grain_{name}": np.asarray(getattr(params.grain, name), dtype=np.float64)
+                       for name in GrainGrowth._fields})
     return leaves
 
 
 def params_from_arrays(leaves: Mapping[str, np.ndarray]) -> SinterParams:
     """Inverse of :func:`params_to_arrays` (numpy float64 leaves; wrap with jnp.asarray as needed)."""
     pair = PairParams(**{name: np.asarray(leaves[name], dtype=np.float64) for name in PairParams._fields})
-    return SinterParams(pair=pair, T_ref=np.asarray(leaves["T_ref"], dtype=np.float64))
+    grain = None
+    if "grain_k_ref" in leaves:
+        grain = GrainGrowth(**{name: np.asarray(leaves[f"grain_{name}"], dtype=np.float64) for name in GrainGrowth._fields})
+    return SinterParams(pair=pair, T_ref=np.asarray(leaves["T_ref"], dtype=np.float64), grain=grain)
 
 
 def normalise_config(config: Mapping) -> str:
@@ -132,13 +140,15 @@ def state_checkpoint_spec(n_particles: int) -> dict:
     checkpoint layout of run files and sweep files (fractional positions, cell m, time s, Theta
     m^6/J, keys i * N + j of the pairs ever in contact)."""
     return {"fractional_positions": ((n_particles, 3), "float64"), "cell_m": ((3, 3), "float64"),
-            "time_s": ((), "float64"), "theta": ((), "float64"), "ever_contact_keys": (VARIABLE, "int64")}
+            "time_s": ((), "float64"), "theta": ((), "float64"), "coarsening": ((), "float64"),
+            "ever_contact_keys": (VARIABLE, "int64")}
 
 
 def state_checkpoint(state, ever_keys) -> dict[str, np.ndarray]:
     """The checkpoint (layout :func:`state_checkpoint_spec`) of an engine State and its contact keys."""
     return {"fractional_positions": np.asarray(state.s, np.float64), "cell_m": np.asarray(state.H, np.float64),
             "time_s": np.asarray(float(np.asarray(state.t))), "theta": np.asarray(float(np.asarray(state.theta))),
+            "coarsening": np.asarray(0.0 if state.coarsening is None else float(np.asarray(state.coarsening))),
             "ever_contact_keys": np.asarray(ever_keys, np.int64)}
 
 
@@ -149,7 +159,8 @@ def state_from_checkpoint(ck: Mapping):
     from ..core.engine import State
 
     state = State(jnp.asarray(ck["fractional_positions"]), jnp.asarray(ck["cell_m"]), jnp.asarray(ck["time_s"]),
-                  jnp.asarray(ck["theta"]))
+                  jnp.asarray(ck["theta"]),
+                  jnp.asarray(ck["coarsening"] if "coarsening" in ck else 0.0))  # files before grain growth: none
     return state, np.asarray(ck["ever_contact_keys"], np.int64)
 
 

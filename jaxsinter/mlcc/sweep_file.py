@@ -60,6 +60,7 @@ class Checkpoint:
     n_steps: int
     n_rows: int
     n_chunk_rows: int
+    coarsening: float = 0.0  # (G/G0)^3 - 1 (1)
 
 
 def check_target(path, resume: bool, overwrite: bool) -> None:
@@ -130,10 +131,11 @@ class SweepFile:
         if "checkpoint" not in r:
             return None
         c = r["checkpoint"]
-        state = {name: c[name][()] for name in state_checkpoint_spec(0)}
+        state = {name: c[name][()] for name in state_checkpoint_spec(0) if name in c}
         return Checkpoint(state["fractional_positions"], state["cell_m"], float(state["time_s"]),
                           float(state["theta"]), state["ever_contact_keys"].astype(np.int64),
-                          int(c.attrs["n_steps"]), int(c.attrs["n_rows"]), int(c.attrs["n_chunk_rows"]))
+                          int(c.attrs["n_steps"]), int(c.attrs["n_rows"]), int(c.attrs["n_chunk_rows"]),
+                          float(state.get("coarsening", 0.0)))
 
     def prepare_resume(self, b: int, green: tuple[float, float, float]) -> Checkpoint | None:
         """Drop rows written after the last checkpoint; start the chunk series with ``green``

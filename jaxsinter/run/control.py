@@ -18,7 +18,7 @@ from .health import limit_table
 OBSERVABLE_UNITS = {
     "time_s": "s",
     "temperature_K": "K",
-    "theta": "m^6 J^-1 (int Delta_b dt of material pair (0,0))",
+    "theta": "m^6 J^-1 (int Delta_b (G0/G)^4 dt of material pair (0,0); G0/G = 1 without grain growth)",
     "relative_density": "1",
     "strain_xx": "1 (log strain of cell vector 1)",
     "strain_yy": "1 (log strain of cell vector 2)",
@@ -33,6 +33,7 @@ OBSERVABLE_UNITS = {
     "cg_iterations": "1",
     "cg_residual": "1",
     "dt_s": "s",
+    "grain_size_ratio": "1 (G/G0, mean grain size over the initial one; 1 without grain growth)",
     "limit_kind": "1 (what set the step: index into engine.LIMIT_KINDS)",
     "limit_i": "1 (particle index of the pair or particle that set the step, -1 if none)",
     "limit_j": "1 (second particle of the pair that set the step, -1 if none)",

@@ -9,6 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..core import grain_growth
 from ..core.engine import RunData, State, StepOptions
 from ..core.particles import Packing, relative_density
 from ..core.rate_problem import VOIGT
@@ -137,8 +138,11 @@ def _final_state_values(st: State, data: RunData):
     H = st.H
     rho = relative_density(H, data.radii)
     strain = jnp.log(jnp.linalg.norm(H, axis=0) / jnp.linalg.norm(data.H0, axis=0))
-    return dict(time_s=st.t, theta=st.theta, relative_density=rho, strain_xx=strain[0], strain_yy=strain[1],
-                strain_zz=strain[2])
+    out = dict(time_s=st.t, theta=st.theta, relative_density=rho, strain_xx=strain[0], strain_yy=strain[1],
+               strain_zz=strain[2])
+    if st.coarsening is not None:
+        out["grain_size_ratio"] = grain_growth.size_ratio(st.coarsening)
+    return out
 
 
 def _append_final(obs, st, data):

@@ -27,6 +27,7 @@ from ..core import engine
 from ..core.engine import Aux, RunData, State, StepOptions
 from ..core.params import SinterParams
 from ..core.particles import Packing
+from ..core.grain_growth import make_grain_growth
 from ..core.schedule import Schedule
 from ..errors import InputError
 from .control import OBSERVABLE_UNITS, CellControl, RunResult, StopCondition  # noqa: F401 (re-exported)
@@ -82,11 +83,12 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     B = len(packings)
     cells, stops = _per_variant(cell, B), _per_variant(stop, B)
     _check_variants(packings, params, schedules, stops)
+    params, tangents = _common_structure(params, tangents)
     geo = neighbour_geometry if neighbour_geometry is not None else NeighbourGeometry.of(packings, skin_fraction)
     if geo.r_contact_m < 2.0 * max(float(p.radii_m.max()) for p in packings):
         raise InputError("neighbour_geometry.r_contact_m", geo.r_contact_m, "must be at least twice the largest radius")
     nbr = Neighbours(DISPLACEMENT, packings[0].cell_m, geo.r_contact_m, geo.skin_m, capacity_multiplier, dtype)
-    states = [initial_states[b] if initial_states is not None and initial_states[b] is not None
+    states = [_with_coarsening(initial_states[b], dtype) if initial_states is not None and initial_states[b] is not None
               else _initial_state(p, dtype) for b, p in enumerate(packings)]
     lists = [nbr.allocate(st.s, st.H, p.radii_m) for st, p in zip(states, packings)]
     memory = ContactMemory(packings[0].n, max([int(nb.idx.shape[1]) for nb in lists] + [int(geo.min_capacity)]),
@@ -143,9 +145,27 @@ def _check_variants(packings, params, schedules, stops):
             raise InputError("stop", stop, "needs a density or a time")
 
 
+def _common_structure(params, tangents):
+    """Parameters (and tangents) of one pytree structure for the batch: when some variants carry
+    grain growth, the others get its null (k_ref = 0: the factor is exactly 1), their tangents zeros."""
+    if all(p.grain is None for p in params):
+        return list(params), tangents
+    null = make_grain_growth(0.0, 0.0)
+    params = [p if p.grain is not None else p._replace(grain=null) for p in params]
+    if tangents is not None:
+        tangents = [t if t.grain is not None else t._replace(grain=jax.tree_util.tree_map(
+            lambda x: jnp.zeros((jnp.shape(t.T_ref)[0],) + jnp.shape(x)), null)) for t in tangents]
+    return params, tangents
+
+
+def _with_coarsening(state: State, dtype) -> State:
+    """A given initial state with its coarsening (0 when it has none)."""
+    return state if state.coarsening is not None else state._replace(coarsening=jnp.asarray(0.0, dtype))
+
+
 def _initial_state(p: Packing, dtype) -> State:
     return State(jnp.asarray(p.fractional_positions(), dtype), jnp.asarray(p.cell_m, dtype),
-                 jnp.asarray(0.0, dtype), jnp.asarray(0.0, dtype))
+                 jnp.asarray(0.0, dtype), jnp.asarray(0.0, dtype), jnp.asarray(0.0, dtype))
 
 
 def _pad_rows(t, v, n: int):
