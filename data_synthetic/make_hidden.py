@@ -2,6 +2,8 @@
 
     python data_synthetic/make_hidden.py            # data from the cached engine curves
     python data_synthetic/make_hidden.py --engine   # (re)run the engine first (minutes)
+    python data_synthetic/make_hidden.py --engine-growth --cases grain_growth lag_and_grain_growth
+                                                    # the DEM runs that carry grain growth (~30 min)
 
 How the data are made (docs/physics.md, "Effects the base model leaves out"):
 
@@ -10,8 +12,7 @@ How the data are made (docs/physics.md, "Effects the base model leaves out"):
   25-50 um; green density 0.64) with the data's own packing seeds 5001 and 5002, N = 120
   particles each, isothermal at 1323 K to relative density 0.94, neck bending on, step control
   ``max_delta_fraction = 0.03`` (finer than the fitter's default 0.05); the data follow the mean
-  of the two (a 240-particle sample: the packing generator of this revision fails above ~120
-  particles of this powder). Stored in ``hidden_engine_master.json`` with the settings it was
+  of the two (a 240-particle sample in two periodic cells). Stored in ``hidden_engine_master.json`` with the settings it was
   made with (checked on reading: a file made with other settings than these constants is an
   error, never silently used); this is the data's "measurement", not a cache of the fitter. The
   fitter never sees these seeds, N or step: its master curves are its own (seeds 11, 12, 13,
@@ -27,8 +28,13 @@ How the data are made (docs/physics.md, "Effects the base model leaves out"):
     - temperature_lag: Theta = int Delta_b(T - tau dT/dt) dt on the analytic schedule;
     - thermal_expansion: the dilatometer reads rho / (1 + alpha (T - T0))^3;
     - second_mechanism: Theta = int (Delta_b + Delta_2) dt;
-    - grain_growth: self-similar coarsening G^3 - G0^3 = k_g(T) t scales every contact time by
-      (G/G0)^4 (time to a neck ~ R^4), so Theta = int Delta_b (G0/G)^4 dt;
+    - grain_growth (and lag_and_grain_growth): CARRIED BY THE ENGINE. One DEM run per schedule
+      and data seed (``run_engine_growth``; jaxsinter.core.grain_growth: G^3 - G0^3 = k_g(T) t G0^3,
+      every drag x (G/G0)^4, so the packing sinters on dTheta/dt = Delta_b (G0/G)^4) at the data's
+      Delta_ref and Q_b on the real schedule (for the lag: on the sample's own schedule
+      T - tau dT/dt, a jump of tau dT/dt at each end of a ramp), the same seeds, N and step as the
+      master; the data are the mean density of the two runs at each time. Stored in
+      ``hidden_engine_growth.json`` with the settings it was made with (checked on reading);
     - trapped_gas: NOT carried by the engine (the engine has no closed-pore gas pressure yet).
       The curve is the engine master curve followed with dTheta/dt = Delta_b f(rho), f = 1 below
       the closure density and falling linearly to 0 at rho_inf. Stated plainly: this is the
@@ -70,6 +76,7 @@ N_FINE = 20000
 DATA_SEEDS, DATA_N, DATA_STEP = (5001, 5002), 120, 0.03
 STOP_DENSITY = 0.94
 ENGINE_FILE = HERE / "hidden_engine_master.json"
+GROWTH_FILE = HERE / "hidden_engine_growth.json"
 
 SCHEDULES = {
     "ramp5": dict(T_start_K=773.0, segments=[{"ramp_K_per_min": 5.0, "to_K": 1323.0}, {"hold_s": 3600.0}]),
@@ -91,6 +98,8 @@ CASES = {
     "step": dict(effects={}, step=dict(T_K=1150.0, width_K=8.0, height=0.012), seeds=(181,)),
 }
 GRAIN_GROWTH_EXPONENT = 3.0  # m of G^m - G0^m = k_g t
+ENGINE_CASES = ("grain_growth", "lag_and_grain_growth")  # made by DEM runs carrying the effect (run_engine_growth)
+N_STORED = 800  # time points stored per engine run (linear interpolation in between)
 
 
 POWDER = dict(kind="lognormal", quantity="diameter", median_um=35.0, sigma=0.12, truncate_um=[25.0, 50.0])
@@ -149,6 +158,85 @@ def load_masters(path):
                            f"{[round(c.relative_density[-1], 3) for c in curves]}; make_hidden.py asks for {want}, "
                            f"stop {STOP_DENSITY}: rerun with --engine")
     return curves
+
+
+def _sample_schedule(name, tau_s: float):
+    """The schedule the sample itself follows, T - tau dT/dt (K): the thermocouple's breakpoints
+    shifted by -tau times each segment's slope, a jump at each slope change (1 ms wide)."""
+    from jaxsinter.core.schedule import Schedule
+
+    sched = _schedule(name)
+    t, T = sched.times_s, sched.temperatures_K
+    slopes = np.diff(T) / np.diff(t)
+    times, temps = [], []
+    for k, sl in enumerate(slopes):
+        start = t[k] + (1e-3 if k > 0 and slopes[k - 1] != sl else 0.0)
+        times += [start, t[k + 1]]
+        temps += [T[k] - tau_s * sl, T[k + 1] - tau_s * sl]
+    keep = np.concatenate([[True], np.diff(times) > 0])
+    return Schedule(np.array(times)[keep], np.array(temps)[keep])
+
+
+def _growth_settings(case: str) -> dict:
+    eff = CASES[case]["effects"]
+    g = eff["grain_growth"]
+    return dict(case=case, seeds=list(DATA_SEEDS), n_particles=DATA_N, max_delta_fraction=DATA_STEP,
+                log_delta_ref=LOG_DELTA_REF, Q_b=Q_B, T_ref_K=T_REF_K, k_g_ref=g["k_g_ref"], Q_g=g["Q_g"],
+                tau_s=eff.get("temperature_lag", {}).get("tau", 0.0), grain_growth_exponent=GRAIN_GROWTH_EXPONENT)
+
+
+def run_engine_growth():
+    """DEM runs carrying grain growth: every ENGINE_CASES case x schedule x data seed (minutes)."""
+    from jaxsinter.core import grain_growth
+    from jaxsinter.core.engine import StepOptions
+    from jaxsinter.core.params import make_params
+    from jaxsinter.run.control import CellControl, StopCondition
+    from jaxsinter.run.simulate import simulate
+
+    from fitting.production import packing_for_sample
+
+    packs = {s: packing_for_sample(sample_meta(), s, DATA_N) for s in DATA_SEEDS}
+    assert grain_growth.EXPONENT == GRAIN_GROWTH_EXPONENT
+    out = []
+    for case in ENGINE_CASES:
+        st = _growth_settings(case)
+        params = make_params(gamma_s=1.72, log_delta_ref=LOG_DELTA_REF, Q_b=Q_B, psi_rad=np.deg2rad(146.0), eta=0.01,
+                             T_ref_K=T_REF_K, grain=grain_growth.make_grain_growth(st["k_g_ref"], st["Q_g"]))
+        for name in SCHEDULES:
+            sched = _sample_schedule(name, st["tau_s"])
+            runs = []
+            for seed in DATA_SEEDS:
+                t0 = time.time()
+                r = simulate(packs[seed], params, sched, CellControl.free(), StopCondition(time_s=sched.duration_s),
+                             StepOptions(neck_bending=True, max_delta_fraction=DATA_STEP))
+                o = r.observables
+                t = np.linspace(0.0, sched.duration_s, N_STORED)
+                runs.append(dict(seed=int(seed), n_steps=int(r.n_steps), wall_s=time.time() - t0,
+                                 rho0=float(packs[seed].relative_density),
+                                 relative_density=np.interp(t, o["time_s"], o["relative_density"]).tolist(),
+                                 grain_size_ratio=np.interp(t, o["time_s"], o["grain_size_ratio"]).tolist()))
+                print(f"engine growth {case} {name} seed {seed}: {r.n_steps} steps, rho_end "
+                      f"{o['relative_density'][-1]:.4f}, G/G0 {o['grain_size_ratio'][-1]:.3f}, {time.time() - t0:.0f} s",
+                      flush=True)
+            out.append(dict(settings=st, schedule=name, time_s=t.tolist(), runs=runs))
+    GROWTH_FILE.write_text(json.dumps(dict(curves=out)))
+
+
+def growth_curve(case: str, name: str) -> dict:
+    """Noise-free data of an ENGINE_CASES case on schedule ``name``: the thermocouple temperature and
+    the mean density of the data's engine runs; an error unless made with this file's settings."""
+    if not GROWTH_FILE.is_file():
+        raise RuntimeError(f"{GROWTH_FILE} missing: rerun with --engine-growth")
+    want = _growth_settings(case)
+    for c in json.loads(GROWTH_FILE.read_text())["curves"]:
+        if c["settings"]["case"] == case and c["schedule"] == name:
+            if c["settings"] != want:
+                raise RuntimeError(f"{GROWTH_FILE.name} holds {case}/{name} made with {c['settings']}; make_hidden.py "
+                                   f"asks for {want}: rerun with --engine-growth")
+            t = np.asarray(c["time_s"])
+            rho = np.mean([r["relative_density"] for r in c["runs"]], axis=0)
+            return dict(time_s=t, temperature_K=np.asarray(_schedule(name).temperature(t)), relative_density=rho)
+    raise RuntimeError(f"{GROWTH_FILE.name} has no {case}/{name}: rerun with --engine-growth")
 
 
 def _schedule(name):
@@ -231,7 +319,10 @@ def write_case(case: str, seed: int, master, out_dir: pathlib.Path):
     if strains:
         meta["strain_uncertainty"] = NOISE_STRAIN
     for name in SCHEDULES:
-        fine = true_curve(master, _schedule(name), spec["effects"], spec.get("step"), strains)
+        if case in ENGINE_CASES:
+            fine = growth_curve(case, name)
+        else:
+            fine = true_curve(master, _schedule(name), spec["effects"], spec.get("step"), strains)
         t = np.linspace(0.0, fine["time_s"][-1], N_TIMES)
         cols = {k: np.interp(t, fine["time_s"], v) for k, v in fine.items()}
         cols["relative_density"] = cols["relative_density"] + rng.normal(0, NOISE_DENSITY, t.size)
@@ -288,11 +379,18 @@ def data_master():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--engine", action="store_true", help="rerun the engine (minutes) before writing the data")
+    ap.add_argument("--engine-growth", action="store_true",
+                    help="rerun the engine runs carrying grain growth (ENGINE_CASES; tens of minutes)")
+    ap.add_argument("--cases", nargs="+", choices=list(CASES), default=list(CASES), help="write only these cases")
     a = ap.parse_args(argv)
     if a.engine or not ENGINE_FILE.is_file():
         run_engine()
+    if a.engine_growth or not GROWTH_FILE.is_file():
+        run_engine_growth()
     master = data_master()
     for case, spec in CASES.items():
+        if case not in a.cases:
+            continue
         for seed in spec["seeds"]:
             d = HERE / (f"hidden_{case}" if len(spec["seeds"]) == 1 else f"hidden_{case}_s{seed}")
             write_case(case, seed, master, d)

@@ -25,11 +25,10 @@ from typing import Callable
 
 import jax.numpy as jnp
 
+from jaxsinter.core import grain_growth as engine_growth
 from jaxsinter.core.params import R_GAS
 
 _INF = float("inf")
-GRAIN_GROWTH_EXPONENT = 3.0  # m in G^m - G0^m = k_g t (grain-boundary-controlled coarsening)
-NECK_TIME_EXPONENT = 4.0  # time to a given neck a/R scales as R^4 (docs/physics.md, checks)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -148,13 +147,14 @@ register(Effect(
 
 
 def _grain_growth_factor(p, T_s, state, rho, T_ref):
-    """(G0/G)^4 = (1 + s)^(-4/m), s = (G^m - G0^m)/G0^m = int k_g(T) dt (the effect's state)."""
-    return (1.0 + state) ** (-NECK_TIME_EXPONENT / GRAIN_GROWTH_EXPONENT)
+    """(G0/G)^4 = (1 + s)^(-4/m), s = (G^m - G0^m)/G0^m = int k_g(T) dt (the effect's state): the
+    engine's law (jaxsinter.core.grain_growth), which a DEM run with ``SinterParams.grain`` follows."""
+    return engine_growth.rate_factor(state)
 
 
 def _grain_growth_rate(p, T_s, T_ref):
     """ds/dt = k_g(T) = k_g_ref exp(-(Q_g/R)(1/T - 1/T_ref)) (1/s; k_g in units of G0^m)."""
-    return p["k_g_ref"] * arrhenius(p["Q_g"], T_s, T_ref)
+    return engine_growth.coarsening_rate(T_s, engine_growth.GrainGrowth(p["k_g_ref"], p["Q_g"]), T_ref)
 
 
 register(Effect(

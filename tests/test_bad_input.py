@@ -75,3 +75,15 @@ def test_neck_bending_in_a_config_needs_rotations():
     assert parse_run_config(CONFIG + "[numerics]\nneck_bending = true\n").options.neck_bending
     with pytest.raises(InputError, match=r"numerics\.neck_bending.*rotations"):
         parse_run_config(CONFIG + "[numerics]\nneck_bending = true\nrotations = false\n")
+
+
+def test_grain_growth_in_the_run_config():
+    cfg = parse_run_config(CONFIG + "[model]\ngrain_growth_k_ref_per_s = 4e-4\ngrain_growth_Q_g_kJ_mol = 200.0\n")
+    assert float(cfg.params.grain.k_ref) == 4e-4 and float(cfg.params.grain.Q_g) == 200e3  # kJ/mol -> J/mol
+    assert parse_run_config(CONFIG).params.grain is None
+    with pytest.raises(InputError, match=r"model\.grain_growth_Q_g_kJ_mol.*both"):
+        parse_run_config(CONFIG + "[model]\ngrain_growth_k_ref_per_s = 4e-4\n")
+    with pytest.raises(InputError, match=r"model\.grain_growth_k_ref_per_s.*-0\.1"):
+        parse_run_config(CONFIG + "[model]\ngrain_growth_k_ref_per_s = -0.1\ngrain_growth_Q_g_kJ_mol = 200.0\n")
+    with pytest.raises(InputError, match=r"model\.grain_growth_Q_g_kJ_mol.*fast"):
+        parse_run_config(CONFIG + "[model]\ngrain_growth_k_ref_per_s = 1e-4\ngrain_growth_Q_g_kJ_mol = \"fast\"\n")

@@ -44,13 +44,21 @@ class GrainGrowth(NamedTuple):
     Q_g: jnp.ndarray
 
 
-def make_grain_growth(k_ref_per_s: float, Q_g_J_mol: float, dtype=jnp.float64) -> GrainGrowth:
-    """Validated :class:`GrainGrowth` (k_ref in 1/s at T_ref, Q_g in J/mol)."""
-    k, Q = float(k_ref_per_s), float(Q_g_J_mol)
-    if not (np.isfinite(k) and k >= 0):
-        raise InputError("grain_growth.k_ref_per_s", k_ref_per_s, "coarsening rate must be finite and >= 0 1/s")
-    if not (np.isfinite(Q) and Q >= 0):
-        raise InputError("grain_growth.Q_g_J_per_mol", Q_g_J_mol, "activation energy must be finite and >= 0 J/mol")
+def make_grain_growth(k_ref_per_s: float, Q_g_J_mol: float, dtype=jnp.float64,
+                      fields=("grain_growth.k_ref_per_s", "grain_growth.Q_g_J_mol")) -> GrainGrowth:
+    """Validated :class:`GrainGrowth` (k_ref in 1/s at T_ref, Q_g in J/mol); ``fields`` name the two
+    values in an error (e.g. the configuration keys they came from)."""
+    def number(v, field, what):
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            x = float("nan")
+        if not (np.isfinite(x) and x >= 0):
+            raise InputError(field, v, f"{what} must be a finite number >= 0")
+        return x
+
+    k = number(k_ref_per_s, fields[0], "coarsening rate (1/s)")
+    Q = number(Q_g_J_mol, fields[1], "activation energy (J/mol)")
     return GrainGrowth(jnp.asarray(k, dtype), jnp.asarray(Q, dtype))
 
 

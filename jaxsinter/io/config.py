@@ -22,6 +22,8 @@ Example (every table and key; unknown keys are errors)::
     [model]
     T_ref_K = 1373.15               # reference temperature of the centred Arrhenius law
     eta = 0.01                      # tangential viscosity factor
+    # grain_growth_k_ref_per_s = 4e-4  # optional coarsening G^3 - G0^3 = k_g(T) t G0^3 (docs/physics.md 7.2):
+    # grain_growth_Q_g_kJ_mol = 200.0  #   k_g at T_ref (1/s) and its activation energy; both or neither
 
     [schedule]
     T_start_K = 1373.15
@@ -50,6 +52,7 @@ import numpy as np
 
 from ..core import params as P
 from ..core.engine import StepOptions
+from ..core.grain_growth import make_grain_growth
 from ..errors import InputError
 from ..core.particles import Packing
 from ..core.schedule import Schedule, check_kelvin, from_segments
@@ -60,7 +63,7 @@ PRESETS = {"Cu": P.COPPER, "Ni": P.NICKEL, "Al2O3": P.ALUMINA}
 
 _TABLES = {
     "packing": {"dp3d", "file", "csv", "cell_um"},
-    "model": {"T_ref_K", "eta"},
+    "model": {"T_ref_K", "eta", "grain_growth_k_ref_per_s", "grain_growth_Q_g_kJ_mol"},
     "schedule": {"T_start_K", "segments"},
     "cell": {"mode", "normal"},
     "stop": {"density", "time_s", "max_steps"},
@@ -189,6 +192,20 @@ def load_packing(table: dict, folder: Path) -> Packing:
     return read_particle_csv(path, cell_um=table.get("cell_um"))
 
 
+def _grain_growth(model: dict):
+    """[model] grain_growth_k_ref_per_s (1/s at T_ref) and grain_growth_Q_g_kJ_mol: both or neither."""
+    keys = ("grain_growth_k_ref_per_s", "grain_growth_Q_g_kJ_mol")
+    given = [k for k in keys if k in model]
+    if not given:
+        return None
+    if len(given) == 1:
+        missing = next(k for k in keys if k not in model)
+        raise InputError(f"model.{missing}", None, f"missing: grain growth needs both {keys[0]} and {keys[1]}")
+    Q = model[keys[1]]
+    Q_J = Q * 1e3 if isinstance(Q, (int, float)) and not isinstance(Q, bool) else Q  # kJ/mol -> J/mol
+    return make_grain_growth(model[keys[0]], Q_J, fields=tuple(f"model.{k}" for k in keys))
+
+
 def parse_run_config(text: str, folder: Path = Path(".")) -> RunConfig:
     """Parse and validate a TOML run configuration (see module docstring)."""
     raw = parse_toml(text)
@@ -217,6 +234,7 @@ def parse_run_config(text: str, folder: Path = Path(".")) -> RunConfig:
         raise InputError("materials", len(materials), f"the packing uses {int(packing.materials.max()) + 1} materials")
     params = P.params_from_materials(materials, T_ref_K=T_ref, eta=eta,
                                      pair_overrides=_pair_overrides(raw.get("pairs"), materials, T_ref))
+    params = params._replace(grain=_grain_growth(model))
     cell_t = raw.get("cell", {"mode": "free"})
     mode = cell_t.get("mode", "free")
     if mode == "free":
