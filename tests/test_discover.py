@@ -1,6 +1,13 @@
 """Must-shows of the discrepancy workflow (fitting/discover.py) on the hidden-effect data of
-data_synthetic/ (make_hidden.py: engine master curves of the data's own packings, seeds 5001 and
-5002, N = 120, step 0.03, noise sigma 0.002).
+data_synthetic/ (make_hidden.py: engine runs of the data's own packings, seeds 5001 and 5002,
+N = 120, step 0.03, noise sigma 0.002; grain growth, alone and with the lag, from DEM runs that
+carry it on every schedule; the other effects through their exact time or observation maps of the
+engine master curve).
+
+Measured on the engine-carried grain-growth data (k_g_ref 4e-4 1/s, Q_g 200 kJ/mol): grain_growth
+named, gap RMS 0.0059 -> 0.0021, held-out 0.0062 -> 0.0022, k_g_ref 4.15e-4 (0.73 se), Q_g 189 kJ/mol
+(0.55 se); lag + growth: both named, gap 0.0048 -> 0.0020, tau 212 s (true 240, 1.11 se), k_g_ref
+3.91e-4 (0.41 se), Q_g 192 kJ/mol (0.49 se).
 
 The fitter uses its own packing realisations (seeds 11-13, N = 80, the engine's default step),
 from the `[simulation]` table of the cases' discover.toml, through fitting.production's keyed
