@@ -171,11 +171,27 @@ register(Effect(
             "Units: k_g_ref 1/s, Q_g J/mol."))
 
 
+GAS_CLOSURE_WIDTH = 0.005  # density range (1) over which the gas switches on (C1 smoothstep about rho_c)
+
+
 def _trapped_gas(p, T_s, state, rho, T_ref):
-    """Closed pores from rho_c: the gas opposes the sintering stress and densification stops at
-    rho_inf = rho_c + gap: factor clip((rho_inf - rho)/(rho_inf - rho_c), 0, 1) (1)."""
-    gap = jnp.maximum(p["rho_inf_gap"], 1e-6)
-    return jnp.clip((p["rho_closure"] + gap - rho) / gap, 0.0, 1.0)
+    """Closed pores from rho_c hold gas at Boyle's pressure p_gas = p_c x(rho)/x(rho_c),
+    x = rho/(1 - rho) (jaxsinter.core.gas, docs/physics.md 7.1). The engine's rate problem is
+    linear, so at a fixed configuration the volumetric rate is affine in the applied tension:
+    rate(p) = rate(0) (1 - p/Sigma_s). With Sigma_s constant over the short closure range the
+    factor on dTheta/dt is 1 below rho_c and 1 - x(rho)/x(rho_inf) above (a drop to
+    1 - p_c/Sigma_s at rho_c, 0 at rho_inf = rho_c + gap, where p_gas = Sigma_s); clipped at 0
+    (the plateau). The drop at rho_c is spread over GAS_CLOSURE_WIDTH (a C1 smoothstep) so that
+    the fitted curve and its derivative in rho_c are smooth on the measured grid (one RK4 step
+    per interval: a jump would make the output step in rho_c and leave d/d rho_c blind to the
+    knee). Factor exactly 1 below rho_c - width/2 (the null rho_c = 1). Units: 1."""
+    rc = p["rho_closure"]
+    rho_inf = jnp.minimum(rc + jnp.maximum(p["rho_inf_gap"], 1e-6), 0.999)
+    s = jnp.clip((rho - rc) / GAS_CLOSURE_WIDTH + 0.5, 0.0, 1.0)
+    closed = s * s * (3.0 - 2.0 * s)
+    x = rho / jnp.maximum(1.0 - rho, 1e-9)
+    x_inf = rho_inf / (1.0 - rho_inf)
+    return 1.0 - closed * jnp.minimum(x / x_inf, 1.0)
 
 
 register(Effect(
@@ -185,8 +201,9 @@ register(Effect(
      "rho_inf_gap": Parameter("1", 0.01, 0.05, "rho_inf - rho_closure: densification stops at rho_inf",
                               (1e-3, 0.3), None, "rho_inf_gap", (0.04, 0.06, 0.03), physical=(0.0, 1.0))},
     rate_factor=_trapped_gas, uses_density=True,
-    summary="Gas in closed pores (from rho_closure) opposes the sintering stress: dTheta/dt x "
-            "(rho_inf - rho)/(rho_inf - rho_closure), a plateau at rho_inf. Source: docs/physics.md "
+    summary="Gas in closed pores (from rho_closure, Boyle's law) opposes the sintering stress: dTheta/dt x "
+            "(1 - x(rho)/x(rho_inf)) above rho_closure, x = rho/(1 - rho) (the rate is affine in the gas "
+            "pressure), a plateau at rho_inf. Source: docs/physics.md 7.1 "
             "(effects left out). Units: densities relative (1)."))
 
 

@@ -63,6 +63,14 @@ def test_every_effect_at_its_null_values_is_the_base_model_exactly():
         assert np.max(np.abs(np.asarray(o[key]) - np.asarray(base[key]))) > 1e-3, e.name
 
 
+def _gas_factor(rho, rc, gap, width=fx.GAS_CLOSURE_WIDTH):
+    """Independent numpy statement of the trapped-gas factor: 1 - H(rho) x(rho)/x(rho_inf), capped
+    at 0, x = rho/(1 - rho), H the C1 smoothstep from rc - width/2 to rc + width/2."""
+    s = min(max((rho - rc) / width + 0.5, 0.0), 1.0)
+    x = lambda r: r / (1 - r)
+    return 1.0 - s * s * (3 - 2 * s) * min(x(rho) / x(rc + gap), 1.0)
+
+
 def _fine(effects, m, n=200001):
     """Independent reference: Heun on the analytic schedule, numpy only."""
     t = np.linspace(0, SCHED.duration_s, n)
@@ -78,7 +86,7 @@ def _fine(effects, m, n=200001):
         s = np.concatenate([[0], np.cumsum(0.5 * (kg[1:] + kg[:-1]) * np.diff(t))])
         rate *= (1 + s) ** (-4 / 3)
     rho_of = lambda th: np.interp(np.log(max(th, 1e-300)), m.log_theta, m.relative_density, left=0.64)
-    gas = (lambda th: np.clip((effects["rho_closure"] + effects["rho_inf_gap"] - rho_of(th)) / effects["rho_inf_gap"], 0, 1)) \
+    gas = (lambda th: _gas_factor(rho_of(th), effects["rho_closure"], effects["rho_inf_gap"])) \
         if "rho_closure" in effects else (lambda th: 1.0)
     th = np.zeros(n)
     h = t[1] - t[0]
@@ -112,6 +120,29 @@ def test_trapped_gas_stops_densification_at_rho_inf():
     rho = np.asarray(o["relative_density"])
     assert rho.max() <= 0.80 + 1e-9 and rho[-1] > 0.799
     assert np.all(np.diff(rho) >= -1e-12)
+
+
+def test_trapped_gas_factor_is_the_affine_rate_response_to_boyle_pressure():
+    """The factor is 1 - p_gas(rho)/Sigma_s with the engine's own law (jaxsinter.core.gas.pressure)
+    and p_c/Sigma_s = x(rho_c)/x(rho_inf): 1 below the closure width, the drop to 1 - p_c/Sigma_s
+    just above rho_c (not continuous at 1 like a linear ramp), 0 at and above rho_inf."""
+    from jaxsinter.core import gas
+
+    rc, gap, w = 0.76, 0.02, fx.GAS_CLOSURE_WIDTH
+    sigma = 3.6e5  # Pa, any value: only p_c/Sigma_s enters
+    x = lambda r: r / (1 - r)
+    p_c = sigma * x(rc) / x(rc + gap)
+    f = lambda r: float(fx.EFFECTS["trapped_gas"].rate_factor(dict(rho_closure=rc, rho_inf_gap=gap), 1323.0, None,
+                                                               r, 1323.0))
+    for r in (0.60, rc - w / 2):
+        assert f(r) == 1.0
+    for r in np.linspace(rc + w / 2, rc + gap, 7):
+        assert f(r) == pytest.approx(1.0 - float(gas.pressure(r, rc, p_c)) / sigma, abs=1e-12)
+    assert f(rc + w / 2) < 0.2  # the drop at closure: 1 - x(rc + w/2)/x(rc + gap) = 0.13
+    assert f(rc + gap) == pytest.approx(0.0, abs=1e-12) and f(0.9) == 0.0
+    # spread over the closure width only, and monotone through it
+    fs = [f(r) for r in np.linspace(rc - w / 2, rc + w / 2, 21)]
+    assert np.all(np.diff(fs) <= 1e-15)
 
 
 def test_anisotropy_conserves_volume_and_skips_without_strains():
