@@ -4,22 +4,34 @@ What is tested (N = 40 Cu packing, isothermal 1323 K, free cell):
   * the law: p_gas is 0 below closure, p_c at closure, Boyle's law above (against p V_p = const);
   * null: gas with closure pressure 0 gives exactly the run without gas (every observable, 0
     difference): the hook is a null at its null value;
-  * the limit: the sintering stress Sigma_s(rho) of the gas-free compact is measured from the
-    linear response of the rate problem (volumetric strain rate per Theta at hydrostatic tension
-    0 and 1e5 Pa on the same configuration; the rate is affine in the applied stress, so
-    Sigma_s = -e_v(0) * 1e5 / (e_v(1e5) - e_v(0))) at the gas-free run's configurations at
-    densities 0.70 and 0.72; rho_inf is where p_gas meets Sigma_s (ln Sigma_s linear in between).
-    Closure at 0.70; the closure pressure is chosen (before running with gas) so that rho_inf = 0.735. With gas the
-    run stops densifying: its final rate is below 1 % of the gas-free rate at the same density
-    and its final density is within 0.006 of rho_inf. Why 0.006: ln p_gas rises with rho at
-    1/rho + 1/(1 - rho) = 4.8 and ln Sigma_s (measured) at ~3, so a difference of 1 % between
-    Sigma_s on the gas path and on the gas-free path (different microstructures at the same
-    density; a 1 % rate residue) moves the crossing by 0.01 / 1.8 = 0.0056.
+  * the limit (slow). Sigma_s, the sintering stress of a configuration, is measured from the
+    linear response of the rate problem: one step from the exact engine state at hydrostatic
+    tension 0 and 1e5 Pa; the rate is affine in the applied stress, so
+    Sigma_s = -e_v(0) 1e5 / (e_v(1e5) - e_v(0)). Closure at 0.70, p_c = 0.6 Sigma_s(rho_c)
+    (2.18e5 Pa; Sigma_s(rho_c) = 362.7 kPa, re-measured). From the closure state, one batch runs
+    on with gas to 3e4 s and without gas to 0.87; Sigma_s is probed on the gas-free path
+    (363 -> 566 kPa from 0.70 to 0.87: the free-path balance p_gas = Sigma_s_free(rho) is at
+    0.851), at the gas run's chunk end nearest its maximum and at its end. Measured: the gas run
+    densifies to a maximum 0.7801 at 23 034 s (1306 steps) and stops there: at the chunk end
+    178 s later (rho 0.7801) its rate is -0.86 % of the gas-free rate at that density and
+    p_gas = 331.1 kPa balances Sigma_s = 324.8 kPa of that configuration, far below the free
+    path's 471 kPa at the same density; Sigma_s keeps falling and the compact swells (0.7607 at
+    3e4 s, p_gas 296.8 > Sigma_s 217.6 kPa). Asserted, with the reasons: maximum interior
+    (t < 0.8 of the run) and > rho_c + 0.05 (visibly past closure, 25 x the data noise); below
+    the free-path balance by 0.03 (the free path is an upper bound; 0.03 is 5 x the 0.006 that
+    a 1 % Sigma_s difference moves that crossing); |rate| < 1 % of the free rate at the chunk
+    end nearest the maximum (chunks of 25 steps, ~200 s, and the rate falls through zero at
+    ~3e-5 of the free rate per s: <= 0.7 %); p_gas = Sigma_s there within 3 % (the rate
+    residue over the configuration's own rate at p = 0); Sigma_s there < 0.9 of the free
+    path's; at the end rho < max - 0.01 with p_gas > Sigma_s (affine response: swelling).
+    Cost: the whole file 97 s CPU on the loaded 2-core machine (wall 4 min there; three compiles
+    in the slow test: the run to closure, the batch, the probe).
 """
 import numpy as np
 import pytest
 
 from jaxsinter.core import gas
+from jaxsinter.core.engine import StepOptions
 from jaxsinter.core.params import make_params
 from jaxsinter.core.schedule import isothermal
 from jaxsinter.core.size_distribution import SizeDistribution
@@ -31,8 +43,11 @@ PARAMS = make_params(gamma_s=1.72, log_delta_ref=np.log(1e-27), Q_b=1e5, psi_rad
                      T_ref_K=1323.0)
 SCHED = isothermal(1323.0, 1e12)
 RHO_C = 0.70
-RHO_TARGET = 0.735
 PROBE_PA = 1e5
+SIGMA_S_CLOSURE_PA = 3.63e5  # measured at the closure state (module docstring); the test re-measures it
+P_C_FRACTION = 0.6
+T_END_S = 3.0e4
+CHUNK_STEPS = 25  # chunk ends (where states are seen) ~250 s apart near the maximum
 
 
 def test_pressure_law_is_boyle():
@@ -56,15 +71,6 @@ def free_run(packing):
     return simulate(packing, PARAMS, SCHED, CellControl.free(), StopCondition(density=0.70))
 
 
-@pytest.fixture(scope="module")
-def free_runs(free_run):
-    """The gas-free run to 0.70, then on to 0.72 and 0.74 from its final packings (contacts are memoryless)."""
-    runs = [free_run]
-    for target in (0.72, 0.74):
-        runs.append(simulate(runs[-1].final_packing, PARAMS, SCHED, CellControl.free(), StopCondition(density=target)))
-    return runs
-
-
 def test_zero_gas_pressure_is_the_run_without_gas(packing, free_run):
     with_gas = simulate(packing, PARAMS, SCHED, CellControl(gas_closure_density=RHO_C, gas_closure_pressure_Pa=0.0),
                         StopCondition(density=0.70))
@@ -74,14 +80,16 @@ def test_zero_gas_pressure_is_the_run_without_gas(packing, free_run):
         np.testing.assert_array_equal(with_gas.observables[k], v, err_msg=k)
 
 
-def sintering_stress(packings):
-    """Sigma_s (Pa) of each configuration from the affine response of the volumetric rate."""
+def probe_stress(packing, states, keys):
+    """Sigma_s (Pa) of each engine state (resumed exactly) from the affine response of the
+    volumetric rate: one step at hydrostatic tension 0 and PROBE_PA (module docstring)."""
     cells = [CellControl(stress_Pa=(s,) * 3 + (0.0,) * 3) for s in (0.0, PROBE_PA)]
-    runs = simulate_batch([p for p in packings for _ in cells], [PARAMS] * (2 * len(packings)),
-                          [SCHED] * (2 * len(packings)), cells * len(packings),
-                          StopCondition(density=0.99, max_steps=2))
+    n = 2 * len(states)
+    runs = simulate_batch([packing] * n, [PARAMS] * n, [SCHED] * n, cells * len(states),
+                          StopCondition(density=0.99, max_steps=2),
+                          initial_states=[s for s in states for _ in cells], initial_ever_keys=[k for k in keys for _ in cells])
     out = []
-    for k in range(len(packings)):
+    for k in range(len(states)):
         ev = []
         for r in runs[2 * k:2 * k + 2]:
             o = r.observables
@@ -92,45 +100,51 @@ def sintering_stress(packings):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason=(
-    "measured: the gas run stops AT closure, not at the rho_inf of the gas-free Sigma_s(rho) (rho_end 0.7000 for "
-    "rho_c 0.70, 0.7200 for rho_c 0.72, p_c 3 % below Sigma_s at closure): it densifies past closure at a few % of "
-    "the free rate (0.72007 -> 0.72018 in 140 s, no contact opened), then returns to closure (0.72005 at 4000 s) "
-    "as the configuration evolves at near-constant density: Sigma_s on the gas path is not the free-path "
-    "Sigma_s(rho)"))
-def test_gas_stops_free_sintering_at_the_balance(packing, free_runs):
-    rho_grid = np.array([r.final_packing.relative_density for r in free_runs])
-    sig = sintering_stress([r.final_packing for r in free_runs])
-    assert (sig > 0).all() and (np.diff(sig) > 0).all()
-    # p_c such that p_gas(RHO_TARGET) = Sigma_s(RHO_TARGET) (ln Sigma_s linear in rho)
-    sig_target = np.exp(np.interp(RHO_TARGET, rho_grid, np.log(sig)))
-    p_c = gas.closure_pressure_for_limit(RHO_TARGET, sig_target, RHO_C)
-    fine = np.linspace(rho_grid[0], rho_grid[-1], 401)
-    rho_inf = gas.limit_density(fine, np.exp(np.interp(fine, rho_grid, np.log(sig))), RHO_C, p_c)
-    assert rho_inf == pytest.approx(RHO_TARGET, abs=1e-4)
+def test_gas_stops_densification_at_the_balance_on_its_own_path_then_the_compact_swells(packing, free_run):
+    p_c = P_C_FRACTION * SIGMA_S_CLOSURE_PA
+    gas_cell = CellControl(gas_closure_density=RHO_C, gas_closure_pressure_Pa=p_c)
+    chunk_ends = ([], [])  # (density, time, state, contact keys) of the gas (0) and gas-free (1) runs
 
-    t_free = sum(r.observables["time_s"][-1] for r in free_runs)
-    run = simulate(packing, PARAMS, SCHED, CellControl(gas_closure_density=RHO_C, gas_closure_pressure_Pa=p_c),
-                   StopCondition(time_s=20.0 * t_free))
-    o = run.observables
-    rho_end = o["relative_density"][-1]
-    # the gas-free rate at the same density (the last two segments span 0.70 - 0.74)
-    fo = {k: np.concatenate([r.observables[k] + (free_runs[1].observables["time_s"][-1] if (k == "time_s" and j) else 0)
-                             for j, r in enumerate(free_runs[1:])]) for k in ("time_s", "relative_density")}
-    free_rate = np.interp(rho_end, fo["relative_density"], np.gradient(fo["relative_density"], fo["time_s"]))
-    n = len(o["time_s"])
-    tail = slice(int(0.9 * n), n)
-    gas_rate = np.polyfit(o["time_s"][tail], o["relative_density"][tail], 1)[0]
-    print(f"Sigma_s {sig} Pa at {rho_grid}; p_c {p_c:.4g} Pa; rho_inf {rho_inf:.4f}; rho_end {rho_end:.4f}; "
-          f"rate gas/free {gas_rate / free_rate:.3g}; steps {run.n_steps}")
-    print(f"max density {o['relative_density'].max():.5f} at t {o['time_s'][np.argmax(o['relative_density'])]:.0f} s "
-          f"of {o['time_s'][-1]:.0f} s")
-    assert rho_end > RHO_C + 0.005  # densified past closure, then stopped
-    assert abs(gas_rate) < 0.01 * free_rate
-    assert rho_end == pytest.approx(rho_inf, abs=0.006)
-    # the balance on the gas path itself: at the final configuration the gas pressure equals the
-    # sintering stress measured there (affine response: a rate residue r means p / Sigma_s = 1 - r)
-    sig_end = sintering_stress([run.final_packing])[0]
-    p_end = float(gas.pressure(rho_end, RHO_C, p_c))
-    print(f"at the end: p_gas {p_end:.4g} Pa, Sigma_s {sig_end:.4g} Pa")
-    assert p_end == pytest.approx(sig_end, rel=0.02)
+    def keep(b, rows, state, keys):
+        chunk_ends[b].append((float(rows["relative_density"][-1]), float(rows["time_s"][-1]), state, keys))
+
+    gas_run, free = simulate_batch([packing] * 2, [PARAMS] * 2, [SCHED] * 2, [gas_cell, CellControl.free()],
+                                   [StopCondition(time_s=T_END_S), StopCondition(density=0.87)],
+                                   initial_states=[free_run.final_state] * 2,
+                                   initial_ever_keys=[free_run.ever_contact_keys] * 2, on_chunk=keep,
+                                   options=StepOptions(chunk_steps=CHUNK_STEPS))
+    o, fo = gas_run.observables, free.observables
+    rho, t = o["relative_density"], o["time_s"]
+    k_max = int(np.argmax(rho))
+    rho_max, t_max, rho_end = rho[k_max], t[k_max], rho[-1]
+    # the gas run's chunk end nearest its maximum (where the rate changes sign)
+    near = min(chunk_ends[0], key=lambda c: abs(c[1] - t_max))
+    free_ends = chunk_ends[1][::4] + chunk_ends[1][-1:]  # every 4th (0.01 apart in density) and the last
+    states = ([free_run.final_state] + [c[2] for c in free_ends] + [near[2], gas_run.final_state])
+    keys = ([free_run.ever_contact_keys] + [c[3] for c in free_ends] + [near[3], gas_run.ever_contact_keys])
+    sig = probe_stress(packing, states, keys)
+    rho_free = np.array([free_run.observables["relative_density"][-1]] + [c[0] for c in free_ends])
+    sig_free, sig_near, sig_end = sig[:-2], sig[-2], sig[-1]
+    sig_free_at = lambda r: float(np.exp(np.interp(r, rho_free, np.log(sig_free))))
+    fine = np.linspace(rho_free[0], rho_free[-1], 801)
+    rho_inf_free = gas.limit_density(fine, np.exp(np.interp(fine, rho_free, np.log(sig_free))), RHO_C, p_c)
+    p_near, p_end = float(gas.pressure(near[0], RHO_C, p_c)), float(gas.pressure(rho_end, RHO_C, p_c))
+    free_rate = np.interp(near[0], fo["relative_density"], np.gradient(fo["relative_density"], fo["time_s"]))
+    w = np.abs(t - near[1]) < 250.0  # the gas run's rate at that chunk end (500 s window)
+    rate_near = np.polyfit(t[w], rho[w], 1)[0]
+    print(f"\nSigma_s free path {np.round(sig_free / 1e3, 1)} kPa at {np.round(rho_free, 4)}; p_c {p_c:.4g} Pa "
+          f"({p_c / sig_free[0]:.3f} Sigma_s(rho_c)); free-path rho_inf {rho_inf_free:.4f}; gas run: max {rho_max:.4f} "
+          f"at {t_max:.0f} s, end {rho_end:.4f} at {t[-1]:.0f} s, {gas_run.n_steps} steps; chunk end at {near[1]:.0f} s, "
+          f"rho {near[0]:.4f}: p_gas {p_near:.4g} Pa, Sigma_s {sig_near:.4g} Pa (free path {sig_free_at(near[0]):.4g}), "
+          f"rate gas/free {rate_near / free_rate:.3g}; end: p_gas {p_end:.4g} Pa, Sigma_s {sig_end:.4g} Pa")
+    assert p_c / sig_free[0] == pytest.approx(P_C_FRACTION, rel=0.05)  # the closure figure still holds
+    # the gas stops densification: an interior maximum, well past closure, below the free-path balance
+    assert t_max < 0.8 * T_END_S and rho[k_max:].max() == rho_max
+    assert rho_max > RHO_C + 0.05
+    assert rho_max < rho_inf_free - 0.03
+    # there the balance holds on the gas path itself: a rate residue r means p / Sigma_s = 1 - r
+    assert abs(rate_near) < 0.01 * free_rate
+    assert p_near == pytest.approx(sig_near, rel=0.03)
+    assert sig_near < 0.9 * sig_free_at(near[0])  # Sigma_s on the gas path lags the free path's
+    # then Sigma_s keeps falling at ~constant density: p_gas exceeds it and the compact swells
+    assert rho_end < rho_max - 0.01 and p_end > sig_end

@@ -10,13 +10,16 @@ volume V_s is constant, so the pore volume is V_p = V_s (1 - rho) / rho, and Boy
 which is continuous at rho_c (p_c) and diverges at full density. The gas pushes the pore walls
 apart: on the cell it acts as a hydrostatic tension p_gas added to the prescribed stress of the
 stress-controlled diagonal components (tension positive, :func:`gas_stress_voigt`). It opposes
-the sintering stress Sigma_s(rho) (the hydrostatic tension that stops densification of the
-gas-free compact at density rho), so free sintering stops at rho_inf where
+the sintering stress Sigma_s (the hydrostatic tension that stops densification of a given
+configuration), so densification stops where p_gas equals the Sigma_s of the configuration
+reached on the gas path. Measured (tests/test_engine_gas.py): that Sigma_s falls behind the
+gas-free path's Sigma_s(rho), so the limit lies below the free-path prediction
 
-    p_gas(rho_inf) = Sigma_s(rho_inf)                                      (the limit)
+    p_gas(rho_inf) = Sigma_s_free(rho_inf)                    (an upper bound on the limit)
 
-(:func:`limit_density` solves it for a tabulated Sigma_s). The temperature dependence of p
-(p ~ T at fixed volume) is left out: the law is for the hold, where the limit is reached.
+(:func:`limit_density` solves it for a tabulated Sigma_s), and after the maximum Sigma_s keeps
+falling: the compact swells back towards closure. The temperature dependence of p (p ~ T at
+fixed volume) is left out: the law is for the hold, where the limit is reached.
 """
 from __future__ import annotations
 
