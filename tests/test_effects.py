@@ -64,11 +64,14 @@ def test_every_effect_at_its_null_values_is_the_base_model_exactly():
 
 
 def _gas_factor(rho, rc, gap, width=fx.GAS_CLOSURE_WIDTH):
-    """Independent numpy statement of the trapped-gas factor: 1 - H(rho) x(rho)/x(rho_inf), capped
-    at 0, x = rho/(1 - rho), H the C1 smoothstep from rc - width/2 to rc + width/2."""
+    """Independent numpy statement of the trapped-gas factor: 1/f = 1 + H (1/f_B - 1), f_B = 1 -
+    x(rho)/x(rho_inf) capped at 0, x = rho/(1 - rho), H the C1 smoothstep from rc - width/2 to
+    rc + width/2."""
     s = min(max((rho - rc) / width + 0.5, 0.0), 1.0)
+    h = s * s * (3 - 2 * s)
     x = lambda r: r / (1 - r)
-    return 1.0 - s * s * (3 - 2 * s) * min(x(rho) / x(rc + gap), 1.0)
+    f_b = 1.0 - min(x(rho) / x(rc + gap), 1.0)
+    return 1.0 if h == 0 else f_b / (f_b + h * (1 - f_b))
 
 
 def _fine(effects, m, n=200001):
@@ -140,9 +143,13 @@ def test_trapped_gas_factor_is_the_affine_rate_response_to_boyle_pressure():
         assert f(r) == pytest.approx(1.0 - float(gas.pressure(r, rc, p_c)) / sigma, abs=1e-12)
     assert f(rc + w / 2) < 0.2  # the drop at closure: 1 - x(rc + w/2)/x(rc + gap) = 0.13
     assert f(rc + gap) == pytest.approx(0.0, abs=1e-12) and f(0.9) == 0.0
-    # spread over the closure width only, and monotone through it
-    fs = [f(r) for r in np.linspace(rc - w / 2, rc + w / 2, 21)]
+    # spread over the closure width only, monotone through it, and crossing it takes the time of
+    # the sharp drop at rc (the mean of 1/f over the width is that of the step, to O(width))
+    r = np.linspace(rc - w / 2, rc + w / 2, 2001)
+    fs = np.array([f(v) for v in r])
     assert np.all(np.diff(fs) <= 1e-15)
+    sharp = np.where(r > rc, 1.0 - np.asarray(gas.pressure(r, rc, p_c)) / sigma, 1.0)
+    assert np.mean(1 / fs) == pytest.approx(np.mean(1 / sharp), rel=0.02)
 
 
 def test_anisotropy_conserves_volume_and_skips_without_strains():
