@@ -29,10 +29,22 @@ How the data are made (docs/physics.md, "Effects the base model leaves out"):
     - second_mechanism: Theta = int (Delta_b + Delta_2) dt;
     - grain_growth: self-similar coarsening G^3 - G0^3 = k_g(T) t scales every contact time by
       (G/G0)^4 (time to a neck ~ R^4), so Theta = int Delta_b (G0/G)^4 dt;
-    - trapped_gas: NOT carried by the engine (the engine has no closed-pore gas pressure yet).
-      The curve is the engine master curve followed with dTheta/dt = Delta_b f(rho), f = 1 below
-      the closure density and falling linearly to 0 at rho_inf. Stated plainly: this is the
-      closure law applied to the engine curve, not a DEM run with gas;
+    - trapped_gas: carried by the ENGINE (it changes the configuration path, so no time map of
+      the gas-free curve is exact). Its own engine runs, ``hidden_engine_master_gas.json``: the
+      same packings, N, step and neck bending as the master above, isothermal at 1323 K with
+      ``CellControl(gas_closure_density=GAS_CLOSURE_DENSITY, gas_closure_pressure_Pa=
+      GAS_CLOSURE_PRESSURE_PA)`` (Boyle's law in the closed pores, docs/physics.md 7.1), stopped
+      by time (GAS_STOP_TIME_S: Theta 4e-23 m^6/J, beyond every schedule's 1.7e-23). p_gas
+      depends on the configuration only, so the path in Theta is schedule-independent and the
+      mean curve is mapped through the schedules like the gas-free one (``true_curve`` with no
+      effect). p_c = 0.9 Sigma_s(rho_c): Sigma_s, the gas-free sintering stress, measured on the
+      data's own runs at closure (3.51e5 and 3.77e5 Pa, mean 3.64e5; affine rate response,
+      docs/physics.md 7.1; stored with the curves, as is Sigma_s along the gas path). Truth
+      (:func:`gas_truth`): rho_closure = the engine's rho_c; rho_inf in the fitter's terms (its
+      factor holds Sigma_s constant), where Boyle's p_gas reaches Sigma_eff, 1/Sigma_eff the
+      Theta-mean of 1/Sigma_s on the gas path over the data's closed-pore range. The engine
+      curve itself stops densifying at its maximum (Sigma_s on the gas path falls behind) and
+      then swells back to closure beyond the data's Theta; truth.json records both ends;
     - anisotropy: axial and radial strains of the engine run redistributed at constant volume,
       eps_ax + 2 beta eps_v / 3, eps_rad - beta eps_v / 3 (strain columns written);
     - step (outside the library): an extra shrinkage of 0.012 in density switched on smoothly
@@ -84,7 +96,7 @@ CASES = {
     "thermal_expansion": dict(effects={"thermal_expansion": {"alpha": 1.7e-5}}, seeds=(121,)),
     "second_mechanism": dict(effects={"second_mechanism": {"delta2_ratio": 0.5, "Q_2": 200e3}}, seeds=(131,)),
     "grain_growth": dict(effects={"grain_growth": {"k_g_ref": 4e-4, "Q_g": 200e3}}, seeds=(141,)),
-    "trapped_gas": dict(effects={"trapped_gas": {"rho_closure": 0.76, "rho_inf_gap": 0.05}}, seeds=(151,)),
+    "trapped_gas": dict(effects={}, seeds=(151,), engine_gas=True),  # the engine carries it (gas_truth)
     "anisotropy": dict(effects={"anisotropy": {"beta": 0.12}}, seeds=(161,), strains=True),
     "lag_and_grain_growth": dict(effects={"temperature_lag": {"tau": 240.0},
                                           "grain_growth": {"k_g_ref": 4e-4, "Q_g": 200e3}}, seeds=(171,)),
@@ -185,18 +197,10 @@ def true_curve(master, sched, effects: dict, step: dict | None = None, with_stra
     def rho_of(th):
         return np.interp(np.log(np.maximum(th, 1e-300)), lt, rho_m, left=master.rho0)
 
-    def gas(th):
-        if "trapped_gas" not in effects:
-            return 1.0
-        e = effects["trapped_gas"]
-        return np.clip((e["rho_closure"] + e["rho_inf_gap"] - rho_of(th)) / e["rho_inf_gap"], 0.0, 1.0)
-
     th = np.zeros_like(t)
-    for i in range(t.size - 1):  # Heun on dTheta/dt = rate(t) f(rho(Theta))
+    for i in range(t.size - 1):  # Heun on dTheta/dt = rate(t) (trapped gas: in the engine master)
         h = t[i + 1] - t[i]
-        k1 = rate[i] * gas(th[i])
-        k2 = rate[i + 1] * gas(th[i] + h * k1)
-        th[i + 1] = th[i] + 0.5 * h * (k1 + k2)
+        th[i + 1] = th[i] + 0.5 * h * (rate[i] + rate[i + 1])
     if th.max() > np.exp(lt[-1]):
         raise RuntimeError(f"Theta {th.max():.3g} beyond the engine curve ({np.exp(lt[-1]):.3g}); extend STOP_DENSITY")
     rho = rho_of(th)
@@ -285,22 +289,212 @@ def data_master():
     return MasterCurve.mean(load_masters(ENGINE_FILE))
 
 
+# ---- trapped gas: the engine carries it (module docstring) ----------------------------------
+GAS_FILE = HERE / "hidden_engine_master_gas.json"
+GAS_CLOSURE_DENSITY = 0.76
+GAS_CLOSURE_PRESSURE_PA = 3.27e5  # 0.9 x the data runs' Sigma_s at closure (3.64e5 Pa, module docstring)
+GAS_STOP_TIME_S = 4.0e4  # engine time at 1323 K, Delta_ref 1e-27: Theta 4e-23 m^6/J
+GAS_THETA_DATA_S = 1.7e4  # engine time of the data's largest Theta (1.69e-23 m^6/J, ramp10_hold1273)
+
+
+def _gas_setup(meta, seeds, n, step):
+    from jaxsinter.core.engine import StepOptions
+    from jaxsinter.core.params import make_params
+    from jaxsinter.core.schedule import isothermal
+
+    from fitting.production import packing_for_sample
+
+    packs = [packing_for_sample(meta, s, n) for s in seeds]
+    params = make_params(gamma_s=1.72, log_delta_ref=np.log(1e-27), Q_b=1e5, psi_rad=np.deg2rad(146.0), eta=0.01,
+                         T_ref_K=T_REF_K)
+    # chunk ends every 50 steps: the states along the gas path whose Sigma_s gas_truth needs
+    return packs, params, isothermal(T_REF_K, 1e12), StepOptions(neck_bending=True, max_delta_fraction=step,
+                                                                  chunk_steps=50)
+
+
+def _sintering_stress(packs, params, sched, opt, states, keys, probe=1e5):
+    """Sigma_s (Pa) of engine states (packs[i] with states[i], resumed exactly): one step at
+    hydrostatic tension 0 and ``probe`` Pa; the rate problem is linear, so
+    Sigma_s = -e_v(0) probe / (e_v(probe) - e_v(0)) (e_v: volumetric strain rate per Theta;
+    docs/physics.md 7.1)."""
+    from jaxsinter.run.control import CellControl, StopCondition
+    from jaxsinter.run.simulate import simulate_batch
+
+    cells = [CellControl(stress_Pa=(sg,) * 3 + (0.0,) * 3) for sg in (0.0, probe)]
+    m = 2 * len(states)
+    pr = simulate_batch([pk for pk in packs for _ in cells], [params] * m, [sched] * m, cells * len(states),
+                        StopCondition(density=0.99, max_steps=2), options=opt,
+                        initial_states=[st for st in states for _ in cells], initial_ever_keys=[k for k in keys for _ in cells])
+    out = []
+    for k in range(len(states)):
+        ev = []
+        for r in pr[2 * k:2 * k + 2]:
+            o = r.observables
+            e = o["strain_xx"] + o["strain_yy"] + o["strain_zz"]
+            ev.append(float((e[1] - e[0]) / (o["theta"][1] - o["theta"][0])))
+        out.append(-ev[0] * probe / (ev[1] - ev[0]))
+    return out
+
+
+def _run_engine_gas(meta, seeds, n, step):
+    """One engine run per seed with trapped gas, isothermal, stopped by time: (MasterCurve json
+    per seed, [(Theta, rho, Sigma_s)] per seed at the chunk ends with the pores closed and Theta
+    within the data's range (GAS_THETA_DATA_S x 1e-27))."""
+    from jaxsinter.run.control import CellControl, StopCondition
+    from jaxsinter.run.simulate import simulate_batch
+
+    from fitting.model import MasterCurve
+
+    packs, params, sched, opt = _gas_setup(meta, seeds, n, step)
+    cell = CellControl(gas_closure_density=GAS_CLOSURE_DENSITY, gas_closure_pressure_Pa=GAS_CLOSURE_PRESSURE_PA)
+    ends = [[] for _ in seeds]
+
+    def keep(b, rows, state, keys):
+        rho, tt = float(rows["relative_density"][-1]), float(rows["time_s"][-1])
+        if rho > GAS_CLOSURE_DENSITY and tt <= GAS_THETA_DATA_S:
+            ends[b].append((float(rows["theta"][-1]), rho, state, keys))
+
+    t0 = time.time()
+    res = simulate_batch(packs, [params] * len(packs), [sched] * len(packs), cell,
+                         stop=StopCondition(time_s=GAS_STOP_TIME_S), options=opt, on_chunk=keep)
+    wall = time.time() - t0
+    out, path = [], []
+    for b, (s, pk, r) in enumerate(zip(seeds, packs, res)):
+        o = r.observables
+        info = dict(sample="hidden", seed=int(s), n_particles=int(pk.n), rho0=float(pk.relative_density),
+                    n_steps=int(r.n_steps), max_delta_fraction=step, neck_bending=True, wall_s_batch=wall,
+                    gas_closure_density=GAS_CLOSURE_DENSITY, gas_closure_pressure_Pa=GAS_CLOSURE_PRESSURE_PA,
+                    stop_time_s=GAS_STOP_TIME_S, end_time_s=float(o["time_s"][-1]))
+        out.append(MasterCurve.from_observables(o, info, n_grid=600).to_json())
+        sig = _sintering_stress([pk] * len(ends[b]), params, sched, opt, [e[2] for e in ends[b]], [e[3] for e in ends[b]])
+        path.append([[e[0], e[1], v] for e, v in zip(ends[b], sig)])
+        print(f"engine (gas) seed {s} N={pk.n}: {r.n_steps} steps, rho_end {float(o['relative_density'][-1]):.4f}, "
+              f"{wall:.0f} s; Sigma_s on the gas path {[round(v / 1e3, 1) for v in sig]} kPa", flush=True)
+    return out, path
+
+
+def _closure_sintering_stress(meta, seeds, n, step):
+    """Sigma_s (Pa) of each seed's gas-free run at the closure density (the run to
+    GAS_CLOSURE_DENSITY, then :func:`_sintering_stress` from its exact state)."""
+    from jaxsinter.run.control import StopCondition
+    from jaxsinter.run.simulate import simulate_batch
+
+    packs, params, sched, opt = _gas_setup(meta, seeds, n, step)
+    res = simulate_batch(packs, [params] * len(packs), [sched] * len(packs),
+                         stop=StopCondition(density=GAS_CLOSURE_DENSITY), options=opt)
+    out = _sintering_stress(packs, params, sched, opt, [r.final_state for r in res], [r.ever_contact_keys for r in res])
+    for s, v, r in zip(seeds, out, res):
+        print(f"seed {s}: Sigma_s {v:.4g} Pa at rho {float(r.observables['relative_density'][-1]):.5f}", flush=True)
+    return out
+
+
+def run_engine_gas():
+    """Simulate and store the data's engine curves with trapped gas, the Sigma_s along them and
+    the gas-free Sigma_s at closure."""
+    masters, path = _run_engine_gas(sample_meta(), list(DATA_SEEDS), DATA_N, DATA_STEP)
+    sigma = _closure_sintering_stress(sample_meta(), list(DATA_SEEDS), DATA_N, DATA_STEP)
+    GAS_FILE.write_text(json.dumps(dict(masters=masters, sigma_s_closure_Pa=sigma, sigma_s_gas_path=path)))
+
+
+def load_masters_gas(path):
+    """The data's engine curves with gas; an error unless made with DATA_SEEDS, DATA_N, DATA_STEP,
+    neck bending, the GAS_* constants and run to GAS_STOP_TIME_S (rerun with --engine-gas)."""
+    from fitting.model import MasterCurve
+
+    curves = [MasterCurve.from_json(m) for m in json.loads(pathlib.Path(path).read_text())["masters"]]
+    keys = ("seed", "n_particles", "max_delta_fraction", "neck_bending", "gas_closure_density",
+            "gas_closure_pressure_Pa", "stop_time_s")
+    got = [tuple(c.info.get(k) for k in keys) for c in curves]
+    want = [(s, DATA_N, DATA_STEP, True, GAS_CLOSURE_DENSITY, GAS_CLOSURE_PRESSURE_PA, GAS_STOP_TIME_S)
+            for s in DATA_SEEDS]
+    if got != want or any(abs(c.info.get("end_time_s", 0.0) - GAS_STOP_TIME_S) > 1e-6 * GAS_STOP_TIME_S
+                          for c in curves):
+        raise RuntimeError(f"{path} holds engine curves made with {keys} = {got}; make_hidden.py asks for {want}, "
+                           f"run to {GAS_STOP_TIME_S} s: rerun with --engine-gas")
+    return curves
+
+
+def gas_master(curves):
+    """The data's gas curve: the mean of its two realisations (as :func:`data_master`)."""
+    from fitting.model import MasterCurve
+
+    return MasterCurve.mean(curves)
+
+
+def gas_truth(curves, sigma_s_closure_Pa, sigma_s_gas_path) -> dict:
+    """The trapped-gas truths of the data (densities 1, stresses Pa).
+
+    The fitter's factor (fitting/effects.py) holds Sigma_s constant from closure; on the engine's
+    gas path it is not (it falls behind, docs/physics.md 7.1), so its truth in the fitter's terms
+    is the constant that densifies alike over the data's closed-pore range: with the rate
+    r0 (1 - p_gas/Sigma_s(Theta)) and r0, p_gas ~ constant over the short range, the density
+    gained is that of 1/Sigma_eff = the Theta-mean of 1/Sigma_s (from closure, Sigma_s(rho_c), to
+    the data's largest Theta; the mean over the two runs). rho_inf: Boyle's p_gas reaches
+    Sigma_eff, x(rho_inf) = x(rho_c) Sigma_eff/p_c, x = rho/(1 - rho). Also recorded: rho_inf
+    from Sigma_s(rho_c) alone (the upper end), the maximum of the mean engine curve (where the
+    gas run stops densifying: the lower end) and its density at the end (it swells back)."""
+    x_c = GAS_CLOSURE_DENSITY / (1.0 - GAS_CLOSURE_DENSITY)
+    rho_of_x = lambda x: x / (1.0 + x)
+    eff = []
+    for c, s_c, path in zip(curves, sigma_s_closure_Pa, sigma_s_gas_path):
+        th_c = float(np.exp(c.log_theta[np.argmax(c.relative_density > GAS_CLOSURE_DENSITY)]))  # closure
+        th = np.array([th_c] + [q[0] for q in path])
+        inv = np.array([1.0 / s_c] + [1.0 / q[2] for q in path])
+        eff.append(1.0 / (np.sum(0.5 * (inv[1:] + inv[:-1]) * np.diff(th)) / (th[-1] - th[0])))
+    s_eff = float(np.mean(eff))
+    m = gas_master(curves)
+    k = int(np.argmax(m.relative_density))
+    return dict(rho_inf=rho_of_x(x_c * s_eff / GAS_CLOSURE_PRESSURE_PA), sigma_s_eff_Pa=s_eff,
+                sigma_s_eff_per_run_Pa=[float(v) for v in eff],
+                rho_inf_from_closure_sigma=rho_of_x(x_c * float(np.mean(sigma_s_closure_Pa)) / GAS_CLOSURE_PRESSURE_PA),
+                plateau_density=float(m.relative_density[k]), plateau_theta=float(np.exp(m.log_theta[k])),
+                end_density=float(m.relative_density[-1]), end_theta=float(np.exp(m.log_theta[-1])))
+
+
+def write_gas_truth(out_dir: pathlib.Path, curves, sigma_s_closure_Pa, sigma_s_gas_path):
+    """truth.json of the trapped-gas case: the fitter's parameters where they are truths of the
+    data (rho_closure = the engine's rho_c; rho_inf_gap = rho_inf - rho_c, :func:`gas_truth`),
+    the engine's p_c and what the engine curve shows."""
+    truth = json.loads((out_dir / "truth.json").read_text())
+    g = gas_truth(curves, sigma_s_closure_Pa, sigma_s_gas_path)
+    truth["effects"] = {"trapped_gas": {"rho_closure": GAS_CLOSURE_DENSITY,
+                                        "rho_inf_gap": round(g["rho_inf"] - GAS_CLOSURE_DENSITY, 5)}}
+    rounded = {k: (round(v, 5) if isinstance(v, float) and v > 1e-3 and "Pa" not in k else v) for k, v in g.items()}
+    truth["engine_gas"] = dict(
+        gas_closure_density=GAS_CLOSURE_DENSITY, gas_closure_pressure_Pa=GAS_CLOSURE_PRESSURE_PA,
+        stop_time_s=GAS_STOP_TIME_S, sigma_s_closure_Pa=[round(v, 1) for v in sigma_s_closure_Pa], **rounded,
+        note="rho_inf in the fitter's terms (Sigma_s constant from closure): x(rho_inf) = x(rho_c) Sigma_eff/p_c, "
+             "x = rho/(1 - rho), 1/Sigma_eff the Theta-mean of 1/Sigma_s on the gas path over the data's "
+             "closed-pore range (make_hidden.gas_truth); it lies between plateau_density (where the engine curve "
+             "stops densifying) and rho_inf_from_closure_sigma; the curve swells back towards closure beyond the "
+             "data's Theta (max 1.7e-23 m^6/J)")
+    (out_dir / "truth.json").write_text(json.dumps(truth, indent=1))
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--engine", action="store_true", help="rerun the engine (minutes) before writing the data")
+    ap.add_argument("--engine-gas", action="store_true", help="rerun the engine with trapped gas (minutes)")
     a = ap.parse_args(argv)
     if a.engine or not ENGINE_FILE.is_file():
         run_engine()
+    if a.engine_gas or not GAS_FILE.is_file():
+        run_engine_gas()
     master = data_master()
+    gas_curves = load_masters_gas(GAS_FILE)
+    gas_file = json.loads(GAS_FILE.read_text())
     for case, spec in CASES.items():
         for seed in spec["seeds"]:
             d = HERE / (f"hidden_{case}" if len(spec["seeds"]) == 1 else f"hidden_{case}_s{seed}")
-            write_case(case, seed, master, d)
+            write_case(case, seed, gas_master(gas_curves) if spec.get("engine_gas") else master, d)
+            if spec.get("engine_gas"):
+                write_gas_truth(d, gas_curves, gas_file["sigma_s_closure_Pa"], gas_file["sigma_s_gas_path"])
             print(f"wrote {d.name}/", flush=True)
 
 
 if __name__ == "__main__":
     if "--engine-only" in sys.argv:
         run_engine()
+    elif "--engine-gas-only" in sys.argv:
+        run_engine_gas()
     else:
         main()
