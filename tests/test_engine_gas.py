@@ -24,7 +24,9 @@ What is tested (N = 40 Cu packing, isothermal 1323 K, free cell):
     ~3e-5 of the free rate per s: <= 0.7 %); p_gas = Sigma_s there within 3 % (the rate
     residue over the configuration's own rate at p = 0); Sigma_s there < 0.9 of the free
     path's; at the end rho < max - 0.01 with p_gas > Sigma_s (affine response: swelling).
-    Cost: the whole file 97 s CPU on the loaded 2-core machine (wall 4 min there; three compiles
+  * the hidden data (fast): data_synthetic/hidden_engine_master_gas.json is refused when made
+    with other settings, and hidden_trapped_gas/truth.json follows from it (make_hidden.gas_truth).
+    Cost of the slow test: the whole file 97 s CPU on the loaded 2-core machine (wall 4 min there; three compiles
     in the slow test: the run to closure, the batch, the probe).
 """
 import numpy as np
@@ -148,3 +150,39 @@ def test_gas_stops_densification_at_the_balance_on_its_own_path_then_the_compact
     assert sig_near < 0.9 * sig_free_at(near[0])  # Sigma_s on the gas path lags the free path's
     # then Sigma_s keeps falling at ~constant density: p_gas exceeds it and the compact swells
     assert rho_end < rho_max - 0.01 and p_end > sig_end
+
+
+def _make_hidden():
+    import importlib.util
+    import pathlib
+
+    path = pathlib.Path(__file__).resolve().parent.parent / "data_synthetic" / "make_hidden.py"
+    spec = importlib.util.spec_from_file_location("make_hidden", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_hidden_gas_data_file_is_checked_and_its_truth_follows_from_it(tmp_path):
+    """The hidden trapped-gas data's engine file (data_synthetic/hidden_engine_master_gas.json) is
+    refused when made with other settings, and truth.json is what make_hidden.gas_truth gives from
+    it: rho_inf between the engine curve's maximum and the Sigma_s(rho_c) value, the maximum
+    reached within the noise (0.002) by the data's largest Theta (1.69e-23 m^6/J, measured
+    0.0010 below it)."""
+    import json
+
+    mh = _make_hidden()
+    d = json.loads(mh.GAS_FILE.read_text())
+    curves = mh.load_masters_gas(mh.GAS_FILE)
+    g = mh.gas_truth(curves, d["sigma_s_closure_Pa"], d["sigma_s_gas_path"])
+    truth = json.loads((mh.HERE / "hidden_trapped_gas" / "truth.json").read_text())
+    assert truth["effects"] == {"trapped_gas": {"rho_closure": mh.GAS_CLOSURE_DENSITY,
+                                                "rho_inf_gap": round(g["rho_inf"] - mh.GAS_CLOSURE_DENSITY, 5)}}
+    assert g["plateau_density"] < g["rho_inf"] < g["rho_inf_from_closure_sigma"]
+    m = mh.gas_master(curves)
+    at_data_end = np.interp(np.log(1.69e-23), m.log_theta, m.relative_density)
+    assert g["plateau_density"] - 0.002 < at_data_end < g["plateau_density"]
+    bad = dict(d, masters=[dict(c, info=dict(c["info"], gas_closure_pressure_Pa=1e5)) for c in d["masters"]])
+    (tmp_path / "gas.json").write_text(json.dumps(bad))
+    with pytest.raises(RuntimeError, match="--engine-gas"):
+        mh.load_masters_gas(tmp_path / "gas.json")
