@@ -12,6 +12,22 @@ per N: the seed spread (sample standard deviation of ln Theta over seeds, at eac
 seed-to-seed scatter of a one-seed fit, the spread / sqrt(n_seeds) that of an n-seed fit, and the
 mean shift against the largest N estimates the finite-size bias. Writes a JSON table next to this
 script (``representative_volume.json``) with the wall times (on whatever machine runs it).
+
+Measured (representative_volume.json; 2-core x86_64 shared with other jobs, so wall times are
+loaded; seeds 1-3; spreads are sample standard deviations of ln Theta at 0.70 / 0.75 / 0.80 / 0.85):
+
+    N     steps to 0.85     seed spread                   shift of the mean vs N = 400
+    100   2037-2352         0.098 0.086 0.109 0.120       -0.085 -0.065 -0.058 -0.048
+    200   2703-2831         0.091 0.068 0.053 0.045       +0.048 +0.021 +0.017 +0.021
+    400   3585-3912         0.056 0.043 0.041 0.038        0
+
+So a one-seed fit scatters by 9-12 % in Delta_ref at N = 100, 5-9 % at 200, 4-6 % at 400 (about
+N^-1/2); the mean of the fitter's three seeds by 2.2-3.3 % at N = 400. The shifts of the means are
+within 1.3 of their standard errors (sqrt(se_N^2 + se_400^2), 0.04-0.07): the finite-size bias is
+not resolved from the seed spread with three seeds, and is below ~10 % at N = 100 and ~5 % at 200.
+The step count grows with N (the step is set by the most restrictive of more necks): cost per run
+grows faster than N. The N = 800 run of seed 1 stopped on its first chunk with SolverError (CG at
+cg_maxiter = 2000, relative residual 3.1e-5 > 1e-6) at the default options.
 """
 from __future__ import annotations
 
