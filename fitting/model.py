@@ -131,10 +131,15 @@ class MasterCurve:
 
     @staticmethod
     def from_observables(obs: dict, info: dict | None = None, n_grid: int = 400) -> "MasterCurve":
+        """The master curve of a free-sintering run of an isotropic powder. Its axial and radial
+        strains are both the mean log strain (eps_xx + eps_yy + eps_zz) / 3: such a compact shrinks
+        isotropically in expectation, and the shape change of one periodic cell of a few hundred
+        particles (a few % of the volumetric strain, i.e. several times a dilatometer's strain
+        noise) is finite-size noise of the realisation, not a property of the powder."""
         th = np.asarray(obs["theta"], float)
         rho = np.asarray(obs["relative_density"], float)
-        ax = np.asarray(obs["strain_zz"], float)
-        rad = 0.5 * (np.asarray(obs["strain_xx"], float) + np.asarray(obs["strain_yy"], float))
+        ax = rad = (np.asarray(obs["strain_xx"], float) + np.asarray(obs["strain_yy"], float)
+                    + np.asarray(obs["strain_zz"], float)) / 3.0
         pos = th > 0
         lt = np.log(th[pos])
         keep = np.concatenate([[True], np.diff(lt) > 0])
