@@ -216,37 +216,88 @@ def _inv3(A):
     return co / det
 
 
-def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
-    """3x3 block-Jacobi preconditioner for w and spin, dense 6x6 for the cell block."""
-    eps, eps_cell = eps
+def _masked(x, valid):
+    return jnp.where(valid, x, 0.0)
+
+
+def particle_blocks(c: Contacts, n_particles: int, eps_particles, rotations: bool):
+    """(d,d,N) inverse of each particle's diagonal block of K (d = 6: w and spin, d = 3: w alone).
+
+    With rotations a contact couples the w and spin of each of its particles through the
+    tangential damping: g = w_j - w_i + [n]x (W_i + W_j) gives the block
+    [[C, -/+ c_t [n]x], [-/+ c_t [n]x^T, c_t (I - n n)]] on end i / j (C [n]x = c_t [n]x since
+    n n [n]x = 0). A particle rolling on its neighbour (w_t = n x W) is a soft mode of that
+    coupled block, which two separate 3x3 blocks do not see: the 6x6 block halves the CG
+    iterations per step on the alumina realisation (measured: 107 -> 48 in its first 40 steps).
+    Conditioning: each 3x3 diagonal part is lifted by max(eps_i, 1e-7 * its mean diagonal), so that
+    the cofactor inverses below keep their sign (a one-contact particle's blocks have eigenvalues
+    up to 1e15 apart); the lifted 6x6 block then has condition number <= ~1e7, and so has the
+    Schur complement S of its w part, through which it is inverted (all elementwise on (3,3,N)).
+    """
+    v = c.valid
     nn = c.n[:, None, :] * c.n[None, :, :]  # (3,3,P)
     eye = jnp.eye(3, dtype=c.l.dtype)[:, :, None]
+    ct = _masked(c.c_t, v)
+    Ct = ct * (eye - nn)
+    Cc = _masked(c.c_n, v) * nn + Ct
+
+    def lifting(B):
+        return jnp.maximum(eps_particles, 1e-7 * (B[0, 0] + B[1, 1] + B[2, 2]) / 3.0) * eye
+
+    def lift(B):
+        return B + lifting(B)
+
+    if not rotations:
+        return _inv3(lift(_scatter_ends(Cc, Cc, c, n_particles)))
+    Cs_j = Cs_i = Ct
+    if c.has_moments:
+        Cr = _masked(c.c_r, v) * (eye - nn) + _masked(c.c_w, v) * nn
+        Cs_j, Cs_i = Ct + Cr / c.R_j**2, Ct + Cr / c.R_i**2
+    n1, n2, n3 = c.n
+    z = jnp.zeros_like(n1)
+    cross = ct * jnp.stack([jnp.stack([z, -n3, n2]), jnp.stack([n3, z, -n1]), jnp.stack([-n2, n1, z])])  # c_t [n]x
+    # the w-w, spin-spin and w-spin (3,3,N) blocks summed by one scatter
+    A, Bs, Bx = _scatter_ends(jnp.stack([Cc, Cs_j, cross]), jnp.stack([Cc, Cs_i, -cross]), c, n_particles)
+    A, D, lift_s = lift(A), lift(Bs), lifting(Bs)
+    mm = lambda X, Y: sum(X[:, k][:, None] * Y[k][None] for k in range(3))  # noqa: E731  (3,3,N) products
+    T = lambda X: jnp.transpose(X, (1, 0, 2))  # noqa: E731
+    Ainv = _inv3(A)
+    AiB = mm(Ainv, Bx)
+    # S = D - Bx^T A^-1 Bx cancels down to the rolling and twisting stiffness, which can be the
+    # lift alone (~1e-7 of D; one-contact particles of the dp3D packing, c_n ~ 1e-7 c_t), with a
+    # round-off estimated at ~1e-9 of D: S is lifted once more by the spin part's lift, so that it
+    # stays SPD, and so does the block inverse (congruent to diag(A^-1, S^-1)); a safeguard argued,
+    # not measured
+    # (products symmetrised: an asymmetry of 1e-4 in these blocks, measured on the dp3D packing
+    # with rotations, stalls CG at a residual of 4e-5 in 2 000 iterations)
+    sym = lambda X: 0.5 * (X + T(X))  # noqa: E731
+    Sinv = _inv3(sym(D - mm(T(Bx), AiB)) + lift_s)
+    top_right = -mm(AiB, Sinv)
+    top_left = sym(Ainv - mm(top_right, T(AiB)))
+    return jnp.concatenate([jnp.concatenate([top_left, top_right], axis=1),
+                            jnp.concatenate([T(top_right), Sinv], axis=1)], axis=0)
+
+
+def _apply_blocks(Binv, r):
+    """(d,N) Binv r per particle for Binv (d,d,N)."""
+    return sum(Binv[:, k] * r[k] for k in range(r.shape[0]))
+
+
+def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
+    """Block-Jacobi preconditioner: each particle's (w, spin) block (:func:`particle_blocks`),
+    dense 6x6 for the cell block."""
+    eps, eps_cell = eps
+    Binv = particle_blocks(c, n_particles, eps, rotations)
+    nn = c.n[:, None, :] * c.n[None, :, :]
+    eye = jnp.eye(3, dtype=c.l.dtype)[:, :, None]
     Cc = jnp.where(c.valid, c.c_n * nn + c.c_t * (eye - nn), 0.0)
-
-    def safe_inv(B):
-        # The preconditioner only has to be SPD: lift each block to a condition number <= 1e7
-        # so that the cofactor inverse keeps its sign (a one-contact particle's spin block has
-        # eigenvalues c_t, c_t and eps, up to 1e15 apart).
-        tr = (B[0, 0] + B[1, 1] + B[2, 2]) / 3.0
-        return _inv3(B + jnp.maximum(eps, 1e-7 * tr) * eye)
-
-    Bw_inv = safe_inv(_scatter_ends(Cc, Cc, c, n_particles))
-    Bs_inv = None
-    if rotations:
-        Ct = jnp.where(c.valid, c.c_t * (eye - nn), 0.0)
-        Bs = _scatter_ends(Ct, Ct, c, n_particles)
-        if c.has_moments:
-            Cr = jnp.where(c.valid, c.c_r * (eye - nn) + c.c_w * nn, 0.0)
-            Bs = Bs + _scatter_ends(Cr / c.R_j**2, Cr / c.R_i**2, c, n_particles)
-        Bs_inv = safe_inv(Bs)
     Be_inv = jnp.linalg.inv(cell_block(c, Cc, L_ref, eps_cell, free_mask))
 
-    def apply3(Binv, r):
-        return Binv[:, 0] * r[0] + Binv[:, 1] * r[1] + Binv[:, 2] * r[2]
-
     def precond(r: Unknowns) -> Unknowns:
-        spin = apply3(Bs_inv, r.spin) if rotations else r.spin
-        return Unknowns(apply3(Bw_inv, r.w), spin, Be_inv @ r.e)
+        if rotations:
+            z = _apply_blocks(Binv, jnp.concatenate([r.w, r.spin]))
+            return Unknowns(z[:3], z[3:], Be_inv @ r.e)
+        return Unknowns(_apply_blocks(Binv, r.w), r.spin, Be_inv @ r.e)
 
     return precond
 
