@@ -4,7 +4,8 @@
     packing from 0.6365 to 0.90 at 1100 C (no rotations, as in its dp3D input);
 (b) cost per particle-step (ns) and per 0.01 of densification for N = 400, 3 200 and 25 600
     (the dp3D packing tiled 1x, 2x2x2 and 4x4x4: the same local structure at every size);
-(c) one contact-force evaluation and one CG matrix-vector product against a plain jax-md
+(c) one contact-force evaluation and one CG matrix-vector product (the product CG runs: the
+    particles' Schur complement of :func:`rate_problem.make_particle_operator`) against a plain jax-md
     soft-sphere force evaluation on an OrderedSparse neighbour list at the same N, as ratios;
 (d) peak resident memory (VmHWM) of the process;
 (e) steps, CG iterations per step and wall to density 0.70 for Cu powders of one median diameter
@@ -81,8 +82,8 @@ def kernel_ratios(pk: Packing, dtype=jnp.float32) -> dict:
 
     c = rp.build_contacts(s, H, R, idx, mats, coeff)
     eps = rp.regularisation(c, N, 1e-9)
-    mv = rp.make_matvec(c, N, jnp.asarray(1.0, dtype), eps, jnp.ones(6, dtype), False)
-    u = rp.Unknowns(jnp.ones((3, N), dtype), jnp.zeros((3, 0), dtype), jnp.zeros(6, dtype))
+    mv = rp.make_particle_operator(c, N, jnp.asarray(1.0, dtype), eps, jnp.ones(6, dtype), False).apply
+    u = jnp.ones((3, N), dtype)
     disp, _ = space.periodic_general(H, fractional_coordinates=True)
     fns = partition.neighbor_list(disp, H, rc, jnp.asarray(0.3 * float(pk.radii_m.mean()), dtype),
                                   fractional_coordinates=True, format=partition.OrderedSparse,

@@ -94,6 +94,16 @@ class SolveInfo(NamedTuple):
     residual: jnp.ndarray
 
 
+def dot3(a, b):
+    """(P,) per-contact dot products of two (3,P) arrays.
+
+    Written out because XLA's CPU backend runs ``jnp.sum(a * b, axis=0)`` over the short leading
+    axis 13x slower at P = 25 600 and 17x at P = 204 800 (measured; it is what made the cost per
+    particle-step grow with N).
+    """
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
 def sym_from_voigt(e):
     """(6,) Voigt vector -> symmetric (3,3) matrix."""
     return jnp.array([[e[0], e[5], e[4]], [e[5], e[1], e[3]], [e[4], e[3], e[2]]])
@@ -120,7 +130,7 @@ def relative_rotation(spin, c: Contacts):
 
 def neck_moment(omega, c: Contacts):
     """Resisting neck moment magnitude C_rot Omega (3,P): c_r on the in-plane part, c_w on the normal part."""
-    on = jnp.sum(omega * c.n, axis=0)
+    on = dot3(omega, c.n)
     return c.c_r * omega + ((c.c_w - c.c_r) * on) * c.n
 
 
@@ -167,7 +177,7 @@ def cell_velocity(e, c: Contacts, L_ref):
 
 def apply_damping(g, c: Contacts):
     """C g = c_t g + (c_n - c_t)(g.n) n, per contact ((3,P))."""
-    gn = jnp.sum(g * c.n, axis=0)
+    gn = dot3(g, c.n)
     return c.c_t * g + ((c.c_n - c.c_t) * gn) * c.n
 
 
@@ -288,10 +298,7 @@ def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations
     dense 6x6 for the cell block."""
     eps, eps_cell = eps
     Binv = particle_blocks(c, n_particles, eps, rotations)
-    nn = c.n[:, None, :] * c.n[None, :, :]
-    eye = jnp.eye(3, dtype=c.l.dtype)[:, :, None]
-    Cc = jnp.where(c.valid, c.c_n * nn + c.c_t * (eye - nn), 0.0)
-    Be_inv = jnp.linalg.inv(cell_block(c, Cc, L_ref, eps_cell, free_mask))
+    Be_inv = jnp.linalg.inv(cell_block(c, L_ref, eps_cell, free_mask))
 
     def precond(r: Unknowns) -> Unknowns:
         if rotations:
@@ -302,80 +309,35 @@ def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations
     return precond
 
 
-def cell_block(c: Contacts, Cc, L_ref, eps_cell, free_mask):
+def cell_block(c: Contacts, L_ref, eps_cell, free_mask):
     """(6,6) cell-cell block E = G^T C G + eps_cell I of K on the free components, identity on the
-    prescribed ones (Cc (3,3,P): per-contact damping matrices, zero on invalid pairs)."""
+    prescribed ones (G e = D l_c, C the per-contact damping, zero on invalid pairs)."""
+    l = _masked(c.l, c.valid) / L_ref
+    n = _masked(c.n, c.valid)
+    ct, dcn = _masked(c.c_t, c.valid), _masked(c.c_n - c.c_t, c.valid)
+    zero = jnp.zeros_like(l[0])
     cols = []
-    for (a, b) in _VOIGT_IJ:
-        E = jnp.zeros((3, 3), c.l.dtype).at[a, b].set(1.0).at[b, a].set(1.0)
-        cols.append(E @ c.l)
-    G = jnp.stack(cols, axis=1) / L_ref  # (3,6,P): d(D l)/de
-    Be = jnp.einsum("aip,abp,bjp->ij", G, Cc, G) + eps_cell * jnp.eye(6, dtype=Cc.dtype)
+    for (a, b) in _VOIGT_IJ:  # d(D l)/de_(ab) = E_(ab) l, E_(ab) symmetric with ones at (a, b), (b, a)
+        cols.append(jnp.stack([(l[b] if r == a else zero) + (l[a] if (r == b and a != b) else zero) for r in range(3)]))
+    G = jnp.stack(cols, axis=1)  # (3,6,P)
+    Gn = sum(G[a] * n[a] for a in range(3))  # (6,P)
+    # G^T C G = c_t G.G + (c_n - c_t)(G.n)(G.n) as (6,P) x (P,6) products: an einsum over
+    # (3,6,P) x (3,3,P) x (3,6,P) took 3.9 ms at N = 3 200
+    Be = sum((ct * G[a]) @ G[a].T for a in range(3)) + (dcn * Gn) @ Gn.T + eps_cell * jnp.eye(6, dtype=l.dtype)
     P = jnp.diag(free_mask)
     return P @ Be @ P + jnp.diag(1.0 - free_mask)
 
 
-def make_cell_elimination(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
-    """Exact elimination of the 6 cell unknowns (their Schur complement on the particles).
-
-    With K = [[A, C], [C^T, E]] (particles, cell), the cell rows give e = E^-1 (b_e - C^T u_p)
-    exactly, and the particles solve (A - C E^-1 C^T) u_p = b_p - C E^-1 b_e, which is symmetric
-    positive definite. Conjugate gradients then run on the particles only, and the cell rows
-    (the macroscopic stress balance) hold to round-off whatever the CG tolerance: at the default
-    ``cg_tol`` free sintering is stress-free. One Schur product costs one contact-velocity
-    gather, two damping products, a (3,P)x(P,3) reduction and one scatter.
-
-    Returns (schur_matvec, reduce_rhs, recover): schur_matvec(u) on Unknowns whose e is zero;
-    reduce_rhs(b) -> the particle right-hand side (e = 0); recover(u_p, b) -> full Unknowns.
-    """
-    eps_p, eps_cell = eps
-    nn = c.n[:, None, :] * c.n[None, :, :]
-    eye = jnp.eye(3, dtype=c.l.dtype)[:, :, None]
-    Cc = jnp.where(c.valid, c.c_n * nn + c.c_t * (eye - nn), 0.0)
-    E_inv = jnp.linalg.inv(cell_block(c, Cc, L_ref, eps_cell, free_mask))
-    zero_e = jnp.zeros(6, c.l.dtype)
-
-    def cell_coupling(u: Unknowns):
-        """(C^T u_p) on the free components: cell rows of K (u_p, 0)."""
-        g = contact_velocity(u._replace(e=zero_e), c, L_ref, rotations)
-        f = apply_damping(g, c)
-        return g, f, cell_rows(f, c, L_ref) * free_mask
-
-    def schur_matvec(u: Unknowns) -> Unknowns:
-        g, f, ce = cell_coupling(u)
-        de = (E_inv @ ce) * free_mask
-        f = jnp.where(c.valid, f - apply_damping(cell_velocity(de, c, L_ref), c), 0.0)
-        w, spin = _particle_rows(f, c, n_particles, rotations)
-        w = w + eps_p * u.w
-        if rotations:
-            spin = spin + eps_p * u.spin
-            if c.has_moments:
-                spin = spin + neck_moment_transpose(neck_moment(relative_rotation(u.spin, c), c), c, n_particles)
-        return Unknowns(w, spin, zero_e)
-
-    def reduce_rhs(b: Unknowns) -> Unknowns:
-        e0 = (E_inv @ (b.e * free_mask)) * free_mask
-        f = jnp.where(c.valid, apply_damping(cell_velocity(e0, c, L_ref), c), 0.0)
-        w, spin = _particle_rows(f, c, n_particles, rotations)
-        return Unknowns(b.w - w, b.spin - spin, zero_e)
-
-    def recover(u: Unknowns, b: Unknowns) -> Unknowns:
-        _, _, ce = cell_coupling(u)
-        return Unknowns(u.w, u.spin, E_inv @ (b.e - ce))
-
-    return schur_matvec, reduce_rhs, recover
+def _dot(a, b):
+    return sum(jnp.vdot(x, y) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
 
 
-def _dot(a: Unknowns, b: Unknowns):
-    return sum(jnp.vdot(x, y) for x, y in zip(a, b))
+def _axpy(alpha, x, y):
+    return jax.tree_util.tree_map(lambda xi, yi: alpha * xi + yi, x, y)
 
 
-def _axpy(alpha, x: Unknowns, y: Unknowns) -> Unknowns:
-    return Unknowns(*(alpha * xi + yi for xi, yi in zip(x, y)))
-
-
-def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_iterations: int = 0,
-        norm_rhs: Unknowns | None = None):
+def pcg(matvec, b, x0, precond, tol, maxiter: int, fixed_iterations: int = 0,
+        norm_rhs: Unknowns | None = None, norm_sq=None):
     """Preconditioned conjugate gradients, pure and jit/vmap-able (lax.while_loop).
 
     Stops when the preconditioned residual r^T M r <= tol^2 b^T M b. With the block-Jacobi M
@@ -384,12 +346,14 @@ def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_ite
     ``fixed_iterations > 0`` runs exactly that many iterations instead (no stopping test), so
     that a vmapped batch and a single run take identical iterations (bitwise-comparable sweeps).
     ``norm_rhs``: the right-hand side whose M-norm sets the threshold (default ``b``; the
-    eliminated system passes the full one, so that its particle residual meets the same test).
+    eliminated system passes the full one, so that its particle residual meets the same test);
+    ``norm_sq``: that M-norm squared itself, instead of ``norm_rhs``. b, x0: Unknowns or any pytree
+    of arrays (the fused operator of :func:`solve_rates` passes one (d,N) array).
     Returns (x, SolveInfo(iterations, relative preconditioned residual)).
     """
     Mb = precond(b)
     bMb = _dot(b, Mb)
-    ref = bMb if norm_rhs is None else _dot(norm_rhs, precond(norm_rhs))
+    ref = norm_sq if norm_sq is not None else bMb if norm_rhs is None else _dot(norm_rhs, precond(norm_rhs))
     r0 = _axpy(-1.0, matvec(x0), b)
     z0 = precond(r0)
     rz0 = _dot(r0, z0)
@@ -425,19 +389,131 @@ def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_ite
     return x, SolveInfo(k, jnp.sqrt(jnp.abs(rz) / jnp.where(ref == 0, 1.0, ref)))
 
 
+class ParticleOperator(NamedTuple):
+    """The eliminated system on a flat (d,N) particle array X = [w; spin] (d = 6, or 3 without
+    rotations), assembled once per step (:func:`make_particle_operator`).
+
+    apply(X): Schur product (A - C E^-1 C^T) X; precond(R): block-Jacobi M R
+    (:func:`particle_blocks`); reduce_rhs(b) -> (d,N); recover(X, b) -> Unknowns (e from the
+    cell rows); norm_sq(b): b^T M_full b of the full right-hand side (the CG threshold's scale).
+    """
+
+    apply: object
+    precond: object
+    reduce_rhs: object
+    recover: object
+    norm_sq: object
+
+
+def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool) -> ParticleOperator:
+    """Exact elimination of the 6 cell unknowns (their Schur complement on the particles), as CG uses it.
+
+    With K = [[A, C], [C^T, E]] (particles, cell), the cell rows give e = E^-1 (b_e - C^T u_p)
+    exactly, and the particles solve (A - C E^-1 C^T) u_p = b_p - C E^-1 b_e, which is symmetric
+    positive definite. Conjugate gradients then run on the particles only, and the cell rows
+    (the macroscopic stress balance) hold to round-off whatever the CG tolerance: at the default
+    ``cg_tol`` free sintering is stress-free.
+
+    Everything that does not change within a step is formed here once: coefficients masked to
+    the valid pairs (no ``where`` inside the iterations), the inverse cell block, the particle
+    blocks of the preconditioner. One product is then one gather of w (and one of the spins) at
+    the 2P pair ends, the contact velocities, damping and neck moments, the cell correction, and
+    one scatter of the forces on w (and one of the moments on the spins); CG iterates on one
+    (d,N) array instead of a pytree of three.
+    """
+    eps_p, eps_cell = eps
+    N, P = n_particles, c.i.shape[0]
+    v = c.valid
+    n = _masked(c.n, v)
+    l = _masked(c.l, v) / L_ref
+    ct = _masked(c.c_t, v)
+    dcn = _masked(c.c_n - c.c_t, v)
+    ij = jnp.concatenate([c.j, c.i])
+    moments = rotations and c.has_moments
+    if moments:
+        rj, ri = _masked(1.0 / c.R_j, v), _masked(1.0 / c.R_i, v)
+        cr, dcw = _masked(c.c_r, v), _masked(c.c_w - c.c_r, v)
+    E_inv = jnp.linalg.inv(cell_block(c, L_ref, eps_cell, free_mask))
+    E_free = E_inv * free_mask[:, None] * free_mask[None, :]
+    Binv = particle_blocks(c, N, eps_p, rotations)
+    d = 6 if rotations else 3
+
+    def damp(g):
+        return ct * g + (dcn * dot3(g, n)) * n
+
+    def cell_of(f):  # G^T f (6,), l already divided by L_ref
+        return voigt_from_matrix_sum(f @ l.T)
+
+    def strain_velocity(e):  # G e (3,P)
+        return sym_from_voigt(e) @ l
+
+    def scatter(f, X_ends=None):
+        """(d,N) particle rows of per-contact forces f (3,P) (+ the neck moments of X_ends)."""
+        rows_w = jnp.zeros((3, N), f.dtype).at[:, ij].add(jnp.concatenate([f, -f], axis=1))
+        if not rotations:
+            return rows_w
+        t = -jnp.cross(n, f, axis=0)
+        tj = ti = t
+        if X_ends is not None and moments:
+            sj, si = X_ends
+            om = sj * rj - si * ri
+            m = cr * om + (dcw * dot3(om, n)) * n
+            tj, ti = t + m * rj, t - m * ri
+        rows_s = jnp.zeros((3, N), f.dtype).at[:, ij].add(jnp.concatenate([tj, ti], axis=1))
+        return jnp.concatenate([rows_w, rows_s])
+
+    def velocity(X):
+        # w and spin gathered (and scattered) as (3, 2P) each: XLA's CPU backend lays a (6, 2P)
+        # gather out pair-major and copies it once per use (measured slower than the former
+        # separate gathers on the alumina case; the (3, 2P) form was not)
+        We = X[:3, ij]
+        g = We[:, :P] - We[:, P:]
+        if rotations:
+            Se = X[3:, ij]
+            sj, si = Se[:, :P], Se[:, P:]
+            return g + jnp.cross(n, si + sj, axis=0), (sj, si)
+        return g, None
+
+    def apply(X):
+        g, ends = velocity(X)
+        f = damp(g)
+        de = E_free @ cell_of(f)
+        return scatter(f - damp(strain_velocity(de)), ends) + eps_p * X
+
+    def precond(R):
+        return _apply_blocks(Binv, R)
+
+    def flat(b: Unknowns):
+        return jnp.concatenate([b.w, b.spin]) if rotations else b.w
+
+    def reduce_rhs(b: Unknowns):
+        e0 = E_free @ b.e
+        return flat(b) - scatter(damp(strain_velocity(e0)))
+
+    def recover(X, b: Unknowns) -> Unknowns:
+        g, _ = velocity(X)
+        e = E_inv @ (b.e - cell_of(damp(g)) * free_mask)
+        return Unknowns(X[:3], X[3:] if rotations else b.spin[:, :0], e)
+
+    def norm_sq(b: Unknowns):
+        bp = flat(b)
+        return jnp.vdot(bp, precond(bp)) + jnp.vdot(b.e, E_inv @ b.e)
+
+    return ParticleOperator(apply, precond, reduce_rhs, recover, norm_sq)
+
+
 def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref, eps, free_mask,
                 rotations: bool, tol, maxiter: int, fixed_iterations: int = 0):
     """Solve K u = b for the rates (differentiable through ``lax.custom_linear_solve``).
 
-    The cell unknowns are eliminated exactly (:func:`make_cell_elimination`); CG runs on the
-    particles' Schur complement, so the cell rows hold to round-off at any ``tol``. The
-    operator is symmetric, so reverse mode transposes the solve by solving again.
+    The cell unknowns are eliminated exactly (:func:`make_particle_operator`); CG runs on the
+    particles' Schur complement, so the cell rows hold to round-off at any ``tol``. The operator
+    is symmetric, so reverse mode transposes the solve by solving again.
     """
     matvec = make_matvec(c, n_particles, L_ref, eps, free_mask, rotations)
-    precond = block_jacobi(c, n_particles, L_ref, eps, free_mask, rotations)
-    schur, reduce_rhs, recover = make_cell_elimination(c, n_particles, L_ref, eps, free_mask, rotations)
+    op = make_particle_operator(c, n_particles, L_ref, eps, free_mask, rotations)
     x0 = jax.tree_util.tree_map(lax.stop_gradient, x0)
-    x0 = x0._replace(e=jnp.zeros_like(x0.e))
+    X0 = jnp.concatenate([x0.w, x0.spin]) if rotations else x0.w
 
     # one flat right-hand side: the transpose rule of custom_linear_solve needs every leaf of b
     # to carry a cotangent, which a constant leaf (the (3,0) spins without rotations, a cell
@@ -449,8 +525,9 @@ def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref,
 
     def solve(mv, rhs):
         rhs = unravel(rhs)
-        u, info = pcg(schur, reduce_rhs(rhs), x0, precond, tol, maxiter, fixed_iterations, norm_rhs=rhs)
-        return ravel_pytree(rigid_translation_exact(recover(u, rhs), rhs, eps[0]))[0], info
+        X, info = pcg(op.apply, op.reduce_rhs(rhs), X0, op.precond, tol, maxiter, fixed_iterations,
+                      norm_sq=op.norm_sq(rhs))
+        return ravel_pytree(rigid_translation_exact(op.recover(X, rhs), rhs, eps[0]))[0], info
 
     x, info = lax.custom_linear_solve(flat_matvec, flat_b, solve, symmetric=True, has_aux=True)
     return unravel(x), info
@@ -494,7 +571,7 @@ def build_contacts(s, H, radii, idx, materials, pair_coeff, bending: bool = Fals
     i = jnp.where(valid, idx[0], 0)
     j = jnp.where(valid, idx[1], 0)
     l = branch_vectors(s, H, i, j)
-    d_sq = jnp.sum(l * l, axis=0)
+    d_sq = dot3(l, l)
     d = jnp.sqrt(jnp.where(valid, d_sq, 1.0))
     n = jnp.where(valid, l / d, 0.0)
     R_i, R_j = radii[i], radii[j]
@@ -527,7 +604,7 @@ def cell_stress(c: Contacts, g, volume):
 
     f_c = N n + T is the force on j from i: N = c_n delta_dot + N_s, T = -c_t g_t.
     """
-    gn = jnp.sum(g * c.n, axis=0)
+    gn = dot3(g, c.n)
     N = -c.c_n * gn + c.f_s
     f = N * c.n - c.c_t * (g - gn * c.n)
     f = jnp.where(c.active, f, 0.0)
