@@ -311,19 +311,32 @@ def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations
 
 def cell_block(c: Contacts, L_ref, eps_cell, free_mask):
     """(6,6) cell-cell block E = G^T C G + eps_cell I of K on the free components, identity on the
-    prescribed ones (G e = D l_c, C the per-contact damping, zero on invalid pairs)."""
+    prescribed ones (G e = D l_c, C the per-contact damping, zero on invalid pairs).
+
+    E_km = sum_p c_t G_k.G_m + (c_n - c_t)(G_k.n)(G_m.n), the 21 distinct entries each one sum over
+    the pairs of written-out (P,) products: XLA's CPU backend took 4x longer for them as one
+    reduction of a (6,6,P) product of stacked columns, and 60 ms at N = 25 600 as (6,P) x (P,6)
+    products (3.9 ms at N = 3 200 as an einsum over (3,6,P) x (3,3,P) x (3,6,P)).
+    """
     l = _masked(c.l, c.valid) / L_ref
     n = _masked(c.n, c.valid)
     ct, dcn = _masked(c.c_t, c.valid), _masked(c.c_n - c.c_t, c.valid)
-    zero = jnp.zeros_like(l[0])
+    # column k = (a, b) of G: E_(ab) l, E_(ab) symmetric with ones at (a, b), (b, a); rows as
+    # {r: (P,) array}, the absent rows zero
     cols = []
-    for (a, b) in _VOIGT_IJ:  # d(D l)/de_(ab) = E_(ab) l, E_(ab) symmetric with ones at (a, b), (b, a)
-        cols.append(jnp.stack([(l[b] if r == a else zero) + (l[a] if (r == b and a != b) else zero) for r in range(3)]))
-    G = jnp.stack(cols, axis=1)  # (3,6,P)
-    Gn = sum(G[a] * n[a] for a in range(3))  # (6,P)
-    # G^T C G = c_t G.G + (c_n - c_t)(G.n)(G.n) as (6,P) x (P,6) products: an einsum over
-    # (3,6,P) x (3,3,P) x (3,6,P) took 3.9 ms at N = 3 200
-    Be = sum((ct * G[a]) @ G[a].T for a in range(3)) + (dcn * Gn) @ Gn.T + eps_cell * jnp.eye(6, dtype=l.dtype)
+    for (a, b) in _VOIGT_IJ:
+        cols.append({a: l[b]} if a == b else {a: l[b], b: l[a]})
+    Gn = [sum(col[r] * n[r] for r in col) for col in cols]
+    ent = {}
+    for k in range(6):
+        for m in range(k, 6):
+            common = [r for r in cols[k] if r in cols[m]]
+            e = dcn * Gn[k] * Gn[m]
+            if common:
+                e = e + ct * sum(cols[k][r] * cols[m][r] for r in common)
+            ent[k, m] = jnp.sum(e)
+    Be = jnp.stack([jnp.stack([ent[min(k, m), max(k, m)] for m in range(6)]) for k in range(6)])
+    Be = Be + eps_cell * jnp.eye(6, dtype=l.dtype)
     P = jnp.diag(free_mask)
     return P @ Be @ P + jnp.diag(1.0 - free_mask)
 
