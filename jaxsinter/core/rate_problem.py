@@ -94,6 +94,16 @@ class SolveInfo(NamedTuple):
     residual: jnp.ndarray
 
 
+def dot3(a, b):
+    """(P,) per-contact dot products of two (3,P) arrays.
+
+    Written out because XLA's CPU backend runs ``jnp.sum(a * b, axis=0)`` over the short leading
+    axis 13x slower at P = 25 600 and 17x at P = 204 800 (measured; it is what made the cost per
+    particle-step grow with N).
+    """
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
 def sym_from_voigt(e):
     """(6,) Voigt vector -> symmetric (3,3) matrix."""
     return jnp.array([[e[0], e[5], e[4]], [e[5], e[1], e[3]], [e[4], e[3], e[2]]])
@@ -120,7 +130,7 @@ def relative_rotation(spin, c: Contacts):
 
 def neck_moment(omega, c: Contacts):
     """Resisting neck moment magnitude C_rot Omega (3,P): c_r on the in-plane part, c_w on the normal part."""
-    on = jnp.sum(omega * c.n, axis=0)
+    on = dot3(omega, c.n)
     return c.c_r * omega + ((c.c_w - c.c_r) * on) * c.n
 
 
@@ -167,7 +177,7 @@ def cell_velocity(e, c: Contacts, L_ref):
 
 def apply_damping(g, c: Contacts):
     """C g = c_t g + (c_n - c_t)(g.n) n, per contact ((3,P))."""
-    gn = jnp.sum(g * c.n, axis=0)
+    gn = dot3(g, c.n)
     return c.c_t * g + ((c.c_n - c.c_t) * gn) * c.n
 
 
@@ -216,115 +226,131 @@ def _inv3(A):
     return co / det
 
 
-def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
-    """3x3 block-Jacobi preconditioner for w and spin, dense 6x6 for the cell block."""
-    eps, eps_cell = eps
+def _masked(x, valid):
+    return jnp.where(valid, x, 0.0)
+
+
+def particle_blocks(c: Contacts, n_particles: int, eps_particles, rotations: bool):
+    """(d,d,N) inverse of each particle's diagonal block of K (d = 6: w and spin, d = 3: w alone).
+
+    With rotations a contact couples the w and spin of each of its particles through the
+    tangential damping: g = w_j - w_i + [n]x (W_i + W_j) gives the block
+    [[C, -/+ c_t [n]x], [-/+ c_t [n]x^T, c_t (I - n n)]] on end i / j (C [n]x = c_t [n]x since
+    n n [n]x = 0). A particle rolling on its neighbour (w_t = n x W) is a soft mode of that
+    coupled block, which two separate 3x3 blocks do not see: the 6x6 block halves the CG
+    iterations per step on the alumina realisation (measured: 107 -> 48 in its first 40 steps).
+    Conditioning: each 3x3 diagonal part is lifted by max(eps_i, 1e-7 * its mean diagonal), so that
+    the cofactor inverses below keep their sign (a one-contact particle's blocks have eigenvalues
+    up to 1e15 apart); the lifted 6x6 block then has condition number <= ~1e7, and so has the
+    Schur complement S of its w part, through which it is inverted (all elementwise on (3,3,N)).
+    """
+    v = c.valid
     nn = c.n[:, None, :] * c.n[None, :, :]  # (3,3,P)
     eye = jnp.eye(3, dtype=c.l.dtype)[:, :, None]
-    Cc = jnp.where(c.valid, c.c_n * nn + c.c_t * (eye - nn), 0.0)
+    ct = _masked(c.c_t, v)
+    Ct = ct * (eye - nn)
+    Cc = _masked(c.c_n, v) * nn + Ct
 
-    def safe_inv(B):
-        # The preconditioner only has to be SPD: lift each block to a condition number <= 1e7
-        # so that the cofactor inverse keeps its sign (a one-contact particle's spin block has
-        # eigenvalues c_t, c_t and eps, up to 1e15 apart).
-        tr = (B[0, 0] + B[1, 1] + B[2, 2]) / 3.0
-        return _inv3(B + jnp.maximum(eps, 1e-7 * tr) * eye)
+    def lifting(B):
+        return jnp.maximum(eps_particles, 1e-7 * (B[0, 0] + B[1, 1] + B[2, 2]) / 3.0) * eye
 
-    Bw_inv = safe_inv(_scatter_ends(Cc, Cc, c, n_particles))
-    Bs_inv = None
-    if rotations:
-        Ct = jnp.where(c.valid, c.c_t * (eye - nn), 0.0)
-        Bs = _scatter_ends(Ct, Ct, c, n_particles)
-        if c.has_moments:
-            Cr = jnp.where(c.valid, c.c_r * (eye - nn) + c.c_w * nn, 0.0)
-            Bs = Bs + _scatter_ends(Cr / c.R_j**2, Cr / c.R_i**2, c, n_particles)
-        Bs_inv = safe_inv(Bs)
-    Be_inv = jnp.linalg.inv(cell_block(c, Cc, L_ref, eps_cell, free_mask))
+    def lift(B):
+        return B + lifting(B)
 
-    def apply3(Binv, r):
-        return Binv[:, 0] * r[0] + Binv[:, 1] * r[1] + Binv[:, 2] * r[2]
+    if not rotations:
+        return _inv3(lift(_scatter_ends(Cc, Cc, c, n_particles)))
+    Cs_j = Cs_i = Ct
+    if c.has_moments:
+        Cr = _masked(c.c_r, v) * (eye - nn) + _masked(c.c_w, v) * nn
+        Cs_j, Cs_i = Ct + Cr / c.R_j**2, Ct + Cr / c.R_i**2
+    n1, n2, n3 = c.n
+    z = jnp.zeros_like(n1)
+    cross = ct * jnp.stack([jnp.stack([z, -n3, n2]), jnp.stack([n3, z, -n1]), jnp.stack([-n2, n1, z])])  # c_t [n]x
+    # the w-w, spin-spin and w-spin (3,3,N) blocks summed by one scatter
+    A, Bs, Bx = _scatter_ends(jnp.stack([Cc, Cs_j, cross]), jnp.stack([Cc, Cs_i, -cross]), c, n_particles)
+    A, D, lift_s = lift(A), lift(Bs), lifting(Bs)
+    mm = lambda X, Y: sum(X[:, k][:, None] * Y[k][None] for k in range(3))  # noqa: E731  (3,3,N) products
+    T = lambda X: jnp.transpose(X, (1, 0, 2))  # noqa: E731
+    Ainv = _inv3(A)
+    AiB = mm(Ainv, Bx)
+    # S = D - Bx^T A^-1 Bx cancels down to the rolling and twisting stiffness, which can be the
+    # lift alone (~1e-7 of D; one-contact particles of the dp3D packing, c_n ~ 1e-7 c_t), with a
+    # round-off estimated at ~1e-9 of D: S is lifted once more by the spin part's lift, so that it
+    # stays SPD, and so does the block inverse (congruent to diag(A^-1, S^-1)); a safeguard argued,
+    # not measured
+    # (products symmetrised: an asymmetry of 1e-4 in these blocks, measured on the dp3D packing
+    # with rotations, stalls CG at a residual of 4e-5 in 2 000 iterations)
+    sym = lambda X: 0.5 * (X + T(X))  # noqa: E731
+    Sinv = _inv3(sym(D - mm(T(Bx), AiB)) + lift_s)
+    top_right = -mm(AiB, Sinv)
+    top_left = sym(Ainv - mm(top_right, T(AiB)))
+    return jnp.concatenate([jnp.concatenate([top_left, top_right], axis=1),
+                            jnp.concatenate([T(top_right), Sinv], axis=1)], axis=0)
+
+
+def _apply_blocks(Binv, r):
+    """(d,N) Binv r per particle for Binv (d,d,N)."""
+    return sum(Binv[:, k] * r[k] for k in range(r.shape[0]))
+
+
+def block_jacobi(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
+    """Block-Jacobi preconditioner: each particle's (w, spin) block (:func:`particle_blocks`),
+    dense 6x6 for the cell block."""
+    eps, eps_cell = eps
+    Binv = particle_blocks(c, n_particles, eps, rotations)
+    Be_inv = jnp.linalg.inv(cell_block(c, L_ref, eps_cell, free_mask))
 
     def precond(r: Unknowns) -> Unknowns:
-        spin = apply3(Bs_inv, r.spin) if rotations else r.spin
-        return Unknowns(apply3(Bw_inv, r.w), spin, Be_inv @ r.e)
+        if rotations:
+            z = _apply_blocks(Binv, jnp.concatenate([r.w, r.spin]))
+            return Unknowns(z[:3], z[3:], Be_inv @ r.e)
+        return Unknowns(_apply_blocks(Binv, r.w), r.spin, Be_inv @ r.e)
 
     return precond
 
 
-def cell_block(c: Contacts, Cc, L_ref, eps_cell, free_mask):
+def cell_block(c: Contacts, L_ref, eps_cell, free_mask):
     """(6,6) cell-cell block E = G^T C G + eps_cell I of K on the free components, identity on the
-    prescribed ones (Cc (3,3,P): per-contact damping matrices, zero on invalid pairs)."""
+    prescribed ones (G e = D l_c, C the per-contact damping, zero on invalid pairs).
+
+    E_km = sum_p c_t G_k.G_m + (c_n - c_t)(G_k.n)(G_m.n), the 21 distinct entries each one sum over
+    the pairs of written-out (P,) products: XLA's CPU backend took 4x longer for them as one
+    reduction of a (6,6,P) product of stacked columns, and 60 ms at N = 25 600 as (6,P) x (P,6)
+    products (3.9 ms at N = 3 200 as an einsum over (3,6,P) x (3,3,P) x (3,6,P)).
+    """
+    l = _masked(c.l, c.valid) / L_ref
+    n = _masked(c.n, c.valid)
+    ct, dcn = _masked(c.c_t, c.valid), _masked(c.c_n - c.c_t, c.valid)
+    # column k = (a, b) of G: E_(ab) l, E_(ab) symmetric with ones at (a, b), (b, a); rows as
+    # {r: (P,) array}, the absent rows zero
     cols = []
     for (a, b) in _VOIGT_IJ:
-        E = jnp.zeros((3, 3), c.l.dtype).at[a, b].set(1.0).at[b, a].set(1.0)
-        cols.append(E @ c.l)
-    G = jnp.stack(cols, axis=1) / L_ref  # (3,6,P): d(D l)/de
-    Be = jnp.einsum("aip,abp,bjp->ij", G, Cc, G) + eps_cell * jnp.eye(6, dtype=Cc.dtype)
+        cols.append({a: l[b]} if a == b else {a: l[b], b: l[a]})
+    Gn = [sum(col[r] * n[r] for r in col) for col in cols]
+    ent = {}
+    for k in range(6):
+        for m in range(k, 6):
+            common = [r for r in cols[k] if r in cols[m]]
+            e = dcn * Gn[k] * Gn[m]
+            if common:
+                e = e + ct * sum(cols[k][r] * cols[m][r] for r in common)
+            ent[k, m] = jnp.sum(e)
+    Be = jnp.stack([jnp.stack([ent[min(k, m), max(k, m)] for m in range(6)]) for k in range(6)])
+    Be = Be + eps_cell * jnp.eye(6, dtype=l.dtype)
     P = jnp.diag(free_mask)
     return P @ Be @ P + jnp.diag(1.0 - free_mask)
 
 
-def make_cell_elimination(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool):
-    """Exact elimination of the 6 cell unknowns (their Schur complement on the particles).
-
-    With K = [[A, C], [C^T, E]] (particles, cell), the cell rows give e = E^-1 (b_e - C^T u_p)
-    exactly, and the particles solve (A - C E^-1 C^T) u_p = b_p - C E^-1 b_e, which is symmetric
-    positive definite. Conjugate gradients then run on the particles only, and the cell rows
-    (the macroscopic stress balance) hold to round-off whatever the CG tolerance: at the default
-    ``cg_tol`` free sintering is stress-free. One Schur product costs one contact-velocity
-    gather, two damping products, a (3,P)x(P,3) reduction and one scatter.
-
-    Returns (schur_matvec, reduce_rhs, recover): schur_matvec(u) on Unknowns whose e is zero;
-    reduce_rhs(b) -> the particle right-hand side (e = 0); recover(u_p, b) -> full Unknowns.
-    """
-    eps_p, eps_cell = eps
-    nn = c.n[:, None, :] * c.n[None, :, :]
-    eye = jnp.eye(3, dtype=c.l.dtype)[:, :, None]
-    Cc = jnp.where(c.valid, c.c_n * nn + c.c_t * (eye - nn), 0.0)
-    E_inv = jnp.linalg.inv(cell_block(c, Cc, L_ref, eps_cell, free_mask))
-    zero_e = jnp.zeros(6, c.l.dtype)
-
-    def cell_coupling(u: Unknowns):
-        """(C^T u_p) on the free components: cell rows of K (u_p, 0)."""
-        g = contact_velocity(u._replace(e=zero_e), c, L_ref, rotations)
-        f = apply_damping(g, c)
-        return g, f, cell_rows(f, c, L_ref) * free_mask
-
-    def schur_matvec(u: Unknowns) -> Unknowns:
-        g, f, ce = cell_coupling(u)
-        de = (E_inv @ ce) * free_mask
-        f = jnp.where(c.valid, f - apply_damping(cell_velocity(de, c, L_ref), c), 0.0)
-        w, spin = _particle_rows(f, c, n_particles, rotations)
-        w = w + eps_p * u.w
-        if rotations:
-            spin = spin + eps_p * u.spin
-            if c.has_moments:
-                spin = spin + neck_moment_transpose(neck_moment(relative_rotation(u.spin, c), c), c, n_particles)
-        return Unknowns(w, spin, zero_e)
-
-    def reduce_rhs(b: Unknowns) -> Unknowns:
-        e0 = (E_inv @ (b.e * free_mask)) * free_mask
-        f = jnp.where(c.valid, apply_damping(cell_velocity(e0, c, L_ref), c), 0.0)
-        w, spin = _particle_rows(f, c, n_particles, rotations)
-        return Unknowns(b.w - w, b.spin - spin, zero_e)
-
-    def recover(u: Unknowns, b: Unknowns) -> Unknowns:
-        _, _, ce = cell_coupling(u)
-        return Unknowns(u.w, u.spin, E_inv @ (b.e - ce))
-
-    return schur_matvec, reduce_rhs, recover
+def _dot(a, b):
+    return sum(jnp.vdot(x, y) for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
 
 
-def _dot(a: Unknowns, b: Unknowns):
-    return sum(jnp.vdot(x, y) for x, y in zip(a, b))
+def _axpy(alpha, x, y):
+    return jax.tree_util.tree_map(lambda xi, yi: alpha * xi + yi, x, y)
 
 
-def _axpy(alpha, x: Unknowns, y: Unknowns) -> Unknowns:
-    return Unknowns(*(alpha * xi + yi for xi, yi in zip(x, y)))
-
-
-def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_iterations: int = 0,
-        norm_rhs: Unknowns | None = None):
+def pcg(matvec, b, x0, precond, tol, maxiter: int, fixed_iterations: int = 0,
+        norm_rhs: Unknowns | None = None, norm_sq=None):
     """Preconditioned conjugate gradients, pure and jit/vmap-able (lax.while_loop).
 
     Stops when the preconditioned residual r^T M r <= tol^2 b^T M b. With the block-Jacobi M
@@ -333,12 +359,14 @@ def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_ite
     ``fixed_iterations > 0`` runs exactly that many iterations instead (no stopping test), so
     that a vmapped batch and a single run take identical iterations (bitwise-comparable sweeps).
     ``norm_rhs``: the right-hand side whose M-norm sets the threshold (default ``b``; the
-    eliminated system passes the full one, so that its particle residual meets the same test).
+    eliminated system passes the full one, so that its particle residual meets the same test);
+    ``norm_sq``: that M-norm squared itself, instead of ``norm_rhs``. b, x0: Unknowns or any pytree
+    of arrays (the fused operator of :func:`solve_rates` passes one (d,N) array).
     Returns (x, SolveInfo(iterations, relative preconditioned residual)).
     """
     Mb = precond(b)
     bMb = _dot(b, Mb)
-    ref = bMb if norm_rhs is None else _dot(norm_rhs, precond(norm_rhs))
+    ref = norm_sq if norm_sq is not None else bMb if norm_rhs is None else _dot(norm_rhs, precond(norm_rhs))
     r0 = _axpy(-1.0, matvec(x0), b)
     z0 = precond(r0)
     rz0 = _dot(r0, z0)
@@ -374,19 +402,131 @@ def pcg(matvec, b: Unknowns, x0: Unknowns, precond, tol, maxiter: int, fixed_ite
     return x, SolveInfo(k, jnp.sqrt(jnp.abs(rz) / jnp.where(ref == 0, 1.0, ref)))
 
 
+class ParticleOperator(NamedTuple):
+    """The eliminated system on a flat (d,N) particle array X = [w; spin] (d = 6, or 3 without
+    rotations), assembled once per step (:func:`make_particle_operator`).
+
+    apply(X): Schur product (A - C E^-1 C^T) X; precond(R): block-Jacobi M R
+    (:func:`particle_blocks`); reduce_rhs(b) -> (d,N); recover(X, b) -> Unknowns (e from the
+    cell rows); norm_sq(b): b^T M_full b of the full right-hand side (the CG threshold's scale).
+    """
+
+    apply: object
+    precond: object
+    reduce_rhs: object
+    recover: object
+    norm_sq: object
+
+
+def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool) -> ParticleOperator:
+    """Exact elimination of the 6 cell unknowns (their Schur complement on the particles), as CG uses it.
+
+    With K = [[A, C], [C^T, E]] (particles, cell), the cell rows give e = E^-1 (b_e - C^T u_p)
+    exactly, and the particles solve (A - C E^-1 C^T) u_p = b_p - C E^-1 b_e, which is symmetric
+    positive definite. Conjugate gradients then run on the particles only, and the cell rows
+    (the macroscopic stress balance) hold to round-off whatever the CG tolerance: at the default
+    ``cg_tol`` free sintering is stress-free.
+
+    Everything that does not change within a step is formed here once: coefficients masked to
+    the valid pairs (no ``where`` inside the iterations), the inverse cell block, the particle
+    blocks of the preconditioner. One product is then one gather of w (and one of the spins) at
+    the 2P pair ends, the contact velocities, damping and neck moments, the cell correction, and
+    one scatter of the forces on w (and one of the moments on the spins); CG iterates on one
+    (d,N) array instead of a pytree of three.
+    """
+    eps_p, eps_cell = eps
+    N, P = n_particles, c.i.shape[0]
+    v = c.valid
+    n = _masked(c.n, v)
+    l = _masked(c.l, v) / L_ref
+    ct = _masked(c.c_t, v)
+    dcn = _masked(c.c_n - c.c_t, v)
+    ij = jnp.concatenate([c.j, c.i])
+    moments = rotations and c.has_moments
+    if moments:
+        rj, ri = _masked(1.0 / c.R_j, v), _masked(1.0 / c.R_i, v)
+        cr, dcw = _masked(c.c_r, v), _masked(c.c_w - c.c_r, v)
+    E_inv = jnp.linalg.inv(cell_block(c, L_ref, eps_cell, free_mask))
+    E_free = E_inv * free_mask[:, None] * free_mask[None, :]
+    Binv = particle_blocks(c, N, eps_p, rotations)
+    d = 6 if rotations else 3
+
+    def damp(g):
+        return ct * g + (dcn * dot3(g, n)) * n
+
+    def cell_of(f):  # G^T f (6,), l already divided by L_ref
+        return voigt_from_matrix_sum(f @ l.T)
+
+    def strain_velocity(e):  # G e (3,P)
+        return sym_from_voigt(e) @ l
+
+    def scatter(f, X_ends=None):
+        """(d,N) particle rows of per-contact forces f (3,P) (+ the neck moments of X_ends)."""
+        rows_w = jnp.zeros((3, N), f.dtype).at[:, ij].add(jnp.concatenate([f, -f], axis=1))
+        if not rotations:
+            return rows_w
+        t = -jnp.cross(n, f, axis=0)
+        tj = ti = t
+        if X_ends is not None and moments:
+            sj, si = X_ends
+            om = sj * rj - si * ri
+            m = cr * om + (dcw * dot3(om, n)) * n
+            tj, ti = t + m * rj, t - m * ri
+        rows_s = jnp.zeros((3, N), f.dtype).at[:, ij].add(jnp.concatenate([tj, ti], axis=1))
+        return jnp.concatenate([rows_w, rows_s])
+
+    def velocity(X):
+        # w and spin gathered (and scattered) as (3, 2P) each: XLA's CPU backend lays a (6, 2P)
+        # gather out pair-major and copies it once per use (measured slower than the former
+        # separate gathers on the alumina case; the (3, 2P) form was not)
+        We = X[:3, ij]
+        g = We[:, :P] - We[:, P:]
+        if rotations:
+            Se = X[3:, ij]
+            sj, si = Se[:, :P], Se[:, P:]
+            return g + jnp.cross(n, si + sj, axis=0), (sj, si)
+        return g, None
+
+    def apply(X):
+        g, ends = velocity(X)
+        f = damp(g)
+        de = E_free @ cell_of(f)
+        return scatter(f - damp(strain_velocity(de)), ends) + eps_p * X
+
+    def precond(R):
+        return _apply_blocks(Binv, R)
+
+    def flat(b: Unknowns):
+        return jnp.concatenate([b.w, b.spin]) if rotations else b.w
+
+    def reduce_rhs(b: Unknowns):
+        e0 = E_free @ b.e
+        return flat(b) - scatter(damp(strain_velocity(e0)))
+
+    def recover(X, b: Unknowns) -> Unknowns:
+        g, _ = velocity(X)
+        e = E_inv @ (b.e - cell_of(damp(g)) * free_mask)
+        return Unknowns(X[:3], X[3:] if rotations else b.spin[:, :0], e)
+
+    def norm_sq(b: Unknowns):
+        bp = flat(b)
+        return jnp.vdot(bp, precond(bp)) + jnp.vdot(b.e, E_inv @ b.e)
+
+    return ParticleOperator(apply, precond, reduce_rhs, recover, norm_sq)
+
+
 def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref, eps, free_mask,
                 rotations: bool, tol, maxiter: int, fixed_iterations: int = 0):
     """Solve K u = b for the rates (differentiable through ``lax.custom_linear_solve``).
 
-    The cell unknowns are eliminated exactly (:func:`make_cell_elimination`); CG runs on the
-    particles' Schur complement, so the cell rows hold to round-off at any ``tol``. The
-    operator is symmetric, so reverse mode transposes the solve by solving again.
+    The cell unknowns are eliminated exactly (:func:`make_particle_operator`); CG runs on the
+    particles' Schur complement, so the cell rows hold to round-off at any ``tol``. The operator
+    is symmetric, so reverse mode transposes the solve by solving again.
     """
     matvec = make_matvec(c, n_particles, L_ref, eps, free_mask, rotations)
-    precond = block_jacobi(c, n_particles, L_ref, eps, free_mask, rotations)
-    schur, reduce_rhs, recover = make_cell_elimination(c, n_particles, L_ref, eps, free_mask, rotations)
+    op = make_particle_operator(c, n_particles, L_ref, eps, free_mask, rotations)
     x0 = jax.tree_util.tree_map(lax.stop_gradient, x0)
-    x0 = x0._replace(e=jnp.zeros_like(x0.e))
+    X0 = jnp.concatenate([x0.w, x0.spin]) if rotations else x0.w
 
     # one flat right-hand side: the transpose rule of custom_linear_solve needs every leaf of b
     # to carry a cotangent, which a constant leaf (the (3,0) spins without rotations, a cell
@@ -398,8 +538,9 @@ def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref,
 
     def solve(mv, rhs):
         rhs = unravel(rhs)
-        u, info = pcg(schur, reduce_rhs(rhs), x0, precond, tol, maxiter, fixed_iterations, norm_rhs=rhs)
-        return ravel_pytree(rigid_translation_exact(recover(u, rhs), rhs, eps[0]))[0], info
+        X, info = pcg(op.apply, op.reduce_rhs(rhs), X0, op.precond, tol, maxiter, fixed_iterations,
+                      norm_sq=op.norm_sq(rhs))
+        return ravel_pytree(rigid_translation_exact(op.recover(X, rhs), rhs, eps[0]))[0], info
 
     x, info = lax.custom_linear_solve(flat_matvec, flat_b, solve, symmetric=True, has_aux=True)
     return unravel(x), info
@@ -443,7 +584,7 @@ def build_contacts(s, H, radii, idx, materials, pair_coeff, bending: bool = Fals
     i = jnp.where(valid, idx[0], 0)
     j = jnp.where(valid, idx[1], 0)
     l = branch_vectors(s, H, i, j)
-    d_sq = jnp.sum(l * l, axis=0)
+    d_sq = dot3(l, l)
     d = jnp.sqrt(jnp.where(valid, d_sq, 1.0))
     n = jnp.where(valid, l / d, 0.0)
     R_i, R_j = radii[i], radii[j]
@@ -476,7 +617,7 @@ def cell_stress(c: Contacts, g, volume):
 
     f_c = N n + T is the force on j from i: N = c_n delta_dot + N_s, T = -c_t g_t.
     """
-    gn = jnp.sum(g * c.n, axis=0)
+    gn = dot3(g, c.n)
     N = -c.c_n * gn + c.f_s
     f = N * c.n - c.c_t * (g - gn * c.n)
     f = jnp.where(c.active, f, 0.0)
