@@ -76,3 +76,27 @@ def test_eliminated_and_full_solves_agree_when_converged(cu400):
     rel = np.sqrt(energy(d) / energy(ref))
     assert rel < 1e-5, rel  # measured 2.0e-6 (free, moments)
     assert np.abs(np.asarray(d.e)).max() < 1e-6 * np.abs(np.asarray(ref.e)).max(), np.asarray(d.e)
+
+
+@pytest.mark.parametrize("bending", [True, False], ids=["moments", "pm"])
+def test_block_jacobi_preconditioner_is_symmetric_positive_definite(cu400, bending):
+    """CG needs an SPD preconditioner. The coupled 6x6 (w, spin) blocks of one-contact particles
+    have eigenvalues ~1e15 apart; inverted without care they came out 1e-4 asymmetric and CG stalled
+    (measured while building them). Here M is formed densely on the particle unknowns of the dp3D
+    packing with rotations: symmetric to 1e-10 of its largest entry, every eigenvalue > 0."""
+    c, N, L, eps, fm, b = _system(cu400, (1.0,) * 6, bending)
+    M = rp.block_jacobi(c, N, L, eps, fm, True)
+    n = 6 * N
+
+    def apply(v):
+        u = rp.Unknowns(v[:3 * N].reshape(3, N), v[3 * N:].reshape(3, N), jnp.zeros(6))
+        r = M(u)
+        return jnp.concatenate([r.w.ravel(), r.spin.ravel()])
+
+    dense = np.asarray(jax.vmap(apply)(jnp.eye(n))).T
+    scale = np.abs(dense).max()
+    assert np.abs(dense - dense.T).max() < 1e-10 * scale
+    # eigenvalues of the symmetrised matrix, relative to the largest: the lift keeps each block's
+    # condition number <= ~1e7 per 3x3 part, so they stay far from round-off (0)
+    w = np.linalg.eigvalsh(0.5 * (dense + dense.T))
+    assert w.min() > 0, w.min() / w.max()

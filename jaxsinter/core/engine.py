@@ -248,12 +248,12 @@ def make_step(opts: StepOptions):
 
         # step length from geometry, in Theta
         g = rp.contact_velocity(u, c, L_ref, opts.rotations)
-        ddelta = -jnp.sum(g * c.n, axis=0)
+        ddelta = -rp.dot3(g, c.n)
         pair_limits = geometric_limits(ddelta, c, floor_radius, opts.max_delta_fraction, opts.delta_floor_fraction)
         k_pair = jnp.argmin(pair_limits)
         dtheta_pair = pair_limits[k_pair]
         # no particle moves (non-affinely) more than a tenth of the neighbour-list skin per step
-        speeds_sq = jnp.sum(u.w**2, axis=0)
+        speeds_sq = rp.dot3(u.w, u.w)
         k_fast = jnp.argmax(speeds_sq)
         speed_sq = speeds_sq[k_fast]
         speed = jnp.sqrt(jnp.where(speed_sq > 0, speed_sq, 1.0)) * (speed_sq > 0)
