@@ -403,28 +403,11 @@ def _gas_setup(meta, seeds, n, step):
                                                                   chunk_steps=50)
 
 
-def _sintering_stress(packs, params, sched, opt, states, keys, probe=1e5):
-    """Sigma_s (Pa) of engine states (packs[i] with states[i], resumed exactly): one step at
-    hydrostatic tension 0 and ``probe`` Pa; the rate problem is linear, so
-    Sigma_s = -e_v(0) probe / (e_v(probe) - e_v(0)) (e_v: volumetric strain rate per Theta;
-    docs/physics.md 7.1)."""
-    from jaxsinter.run.control import CellControl, StopCondition
-    from jaxsinter.run.simulate import simulate_batch
+def _sintering_stress(packs, params, sched, opt, states, keys):
+    """Sigma_s (Pa) of engine states (jaxsinter.run.sintering_stress: affine response of the rate)."""
+    from jaxsinter.run.sintering_stress import sintering_stress
 
-    cells = [CellControl(stress_Pa=(sg,) * 3 + (0.0,) * 3) for sg in (0.0, probe)]
-    m = 2 * len(states)
-    pr = simulate_batch([pk for pk in packs for _ in cells], [params] * m, [sched] * m, cells * len(states),
-                        StopCondition(density=0.99, max_steps=2), options=opt,
-                        initial_states=[st for st in states for _ in cells], initial_ever_keys=[k for k in keys for _ in cells])
-    out = []
-    for k in range(len(states)):
-        ev = []
-        for r in pr[2 * k:2 * k + 2]:
-            o = r.observables
-            e = o["strain_xx"] + o["strain_yy"] + o["strain_zz"]
-            ev.append(float((e[1] - e[0]) / (o["theta"][1] - o["theta"][0])))
-        out.append(-ev[0] * probe / (ev[1] - ev[0]))
-    return out
+    return list(sintering_stress(packs, params, sched, states, keys, opt))
 
 
 def _run_engine_gas(meta, seeds, n, step):

@@ -40,6 +40,7 @@ from jaxsinter.core.size_distribution import SizeDistribution
 from jaxsinter.packing.generate import generate_packing
 from jaxsinter.run.control import CellControl, StopCondition
 from jaxsinter.run.simulate import simulate, simulate_batch
+from jaxsinter.run.sintering_stress import sintering_stress
 
 PARAMS = make_params(gamma_s=1.72, log_delta_ref=np.log(1e-27), Q_b=1e5, psi_rad=np.deg2rad(146.0), eta=0.01,
                      T_ref_K=1323.0)
@@ -85,20 +86,7 @@ def test_zero_gas_pressure_is_the_run_without_gas(packing, free_run):
 def probe_stress(packing, states, keys):
     """Sigma_s (Pa) of each engine state (resumed exactly) from the affine response of the
     volumetric rate: one step at hydrostatic tension 0 and PROBE_PA (module docstring)."""
-    cells = [CellControl(stress_Pa=(s,) * 3 + (0.0,) * 3) for s in (0.0, PROBE_PA)]
-    n = 2 * len(states)
-    runs = simulate_batch([packing] * n, [PARAMS] * n, [SCHED] * n, cells * len(states),
-                          StopCondition(density=0.99, max_steps=2),
-                          initial_states=[s for s in states for _ in cells], initial_ever_keys=[k for k in keys for _ in cells])
-    out = []
-    for k in range(len(states)):
-        ev = []
-        for r in runs[2 * k:2 * k + 2]:
-            o = r.observables
-            e = o["strain_xx"] + o["strain_yy"] + o["strain_zz"]
-            ev.append((e[1] - e[0]) / (o["theta"][1] - o["theta"][0]))
-        out.append(-ev[0] * PROBE_PA / (ev[1] - ev[0]))
-    return np.array(out)
+    return sintering_stress([packing] * len(states), PARAMS, SCHED, states, keys, probe_Pa=PROBE_PA)
 
 
 @pytest.mark.slow
