@@ -403,19 +403,13 @@ def _gas_setup(meta, seeds, n, step):
                                                                   chunk_steps=50)
 
 
-def _sintering_stress(packs, params, sched, opt, states, keys):
-    """Sigma_s (Pa) of engine states (jaxsinter.run.sintering_stress: affine response of the rate)."""
-    from jaxsinter.run.sintering_stress import sintering_stress
-
-    return list(sintering_stress(packs, params, sched, states, keys, opt))
-
-
 def _run_engine_gas(meta, seeds, n, step):
     """One engine run per seed with trapped gas, isothermal, stopped by time: (MasterCurve json
     per seed, [(Theta, rho, Sigma_s)] per seed at the chunk ends with the pores closed and Theta
     within the data's range (GAS_THETA_DATA_S x 1e-27))."""
     from jaxsinter.run.control import CellControl, StopCondition
     from jaxsinter.run.simulate import simulate_batch
+    from jaxsinter.run.sintering_stress import sintering_stress
 
     from fitting.model import MasterCurve
 
@@ -440,7 +434,7 @@ def _run_engine_gas(meta, seeds, n, step):
                     gas_closure_density=GAS_CLOSURE_DENSITY, gas_closure_pressure_Pa=GAS_CLOSURE_PRESSURE_PA,
                     stop_time_s=GAS_STOP_TIME_S, end_time_s=float(o["time_s"][-1]))
         out.append(MasterCurve.from_observables(o, info, n_grid=600).to_json())
-        sig = _sintering_stress([pk] * len(ends[b]), params, sched, opt, [e[2] for e in ends[b]], [e[3] for e in ends[b]])
+        sig = list(sintering_stress([pk] * len(ends[b]), params, sched, [e[2] for e in ends[b]], [e[3] for e in ends[b]], opt))
         path.append([[e[0], e[1], v] for e, v in zip(ends[b], sig)])
         print(f"engine (gas) seed {s} N={pk.n}: {r.n_steps} steps, rho_end {float(o['relative_density'][-1]):.4f}, "
               f"{wall:.0f} s; Sigma_s on the gas path {[round(v / 1e3, 1) for v in sig]} kPa", flush=True)
@@ -449,14 +443,15 @@ def _run_engine_gas(meta, seeds, n, step):
 
 def _closure_sintering_stress(meta, seeds, n, step):
     """Sigma_s (Pa) of each seed's gas-free run at the closure density (the run to
-    GAS_CLOSURE_DENSITY, then :func:`_sintering_stress` from its exact state)."""
+    GAS_CLOSURE_DENSITY, then :func:`jaxsinter.run.sintering_stress.sintering_stress` from its exact state)."""
     from jaxsinter.run.control import StopCondition
     from jaxsinter.run.simulate import simulate_batch
+    from jaxsinter.run.sintering_stress import sintering_stress
 
     packs, params, sched, opt = _gas_setup(meta, seeds, n, step)
     res = simulate_batch(packs, [params] * len(packs), [sched] * len(packs),
                          stop=StopCondition(density=GAS_CLOSURE_DENSITY), options=opt)
-    out = _sintering_stress(packs, params, sched, opt, [r.final_state for r in res], [r.ever_contact_keys for r in res])
+    out = list(sintering_stress(packs, params, sched, [r.final_state for r in res], [r.ever_contact_keys for r in res], opt))
     for s, v, r in zip(seeds, out, res):
         print(f"seed {s}: Sigma_s {v:.4g} Pa at rho {float(r.observables['relative_density'][-1]):.5f}", flush=True)
     return out
