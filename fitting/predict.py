@@ -19,6 +19,9 @@ import pathlib
 import time
 import warnings
 
+import functools
+
+import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -73,6 +76,13 @@ def load_params(path) -> dict:
     return d
 
 
+@functools.partial(jax.jit, static_argnums=(4,))
+def _density_of_draws(master: dict, t, T, draws: dict, T_ref: float):
+    """(n_draws, n) densities of one run on one master curve, one compiled and vmapped
+    evaluation for all parameter draws (``draws``: parameter -> (n_draws,) values)."""
+    return jax.vmap(lambda p: mdl.observe(master, t, T, p, T_ref)["relative_density"])(draws)
+
+
 def predict_runs(runs, masters, values: dict, T_ref: float, cov=None, names=(), n_draws: int = 200,
                  level: float = 0.95, seed: int = 0) -> Prediction:
     """Predict ``runs`` from master curves and physical parameter values (no fitting)."""
@@ -94,6 +104,7 @@ def predict_runs(runs, masters, values: dict, T_ref: float, cov=None, names=(), 
             v = dict(values)
             v.update({n: float(x[i]) for i, n in enumerate(names)})
             draws.append(v)
+    stacked = {k: jnp.asarray([v[k] for v in draws]) for k in draws[0]}
     pred, per, lo, hi, rms, beyond = [], [], [], [], {}, []
     sq = []
     for r in runs:
@@ -102,7 +113,7 @@ def predict_runs(runs, masters, values: dict, T_ref: float, cov=None, names=(), 
         ps = np.array([np.asarray(o["relative_density"]) for o in obs])
         beyond.append(np.any([quality.beyond_master(o["theta"], m.log_theta[-1]) for o, m in zip(obs, masters)], axis=0))
         mean = ps.mean(axis=0)
-        allc = np.array([np.asarray(mdl.observe(a, t, T, v, T_ref)["relative_density"]) for v in draws for a in arrs])
+        allc = np.concatenate([np.asarray(_density_of_draws(a, t, T, stacked, float(T_ref))) for a in arrs])
         q = (1 - level) / 2
         lo.append(np.quantile(allc, q, axis=0))
         hi.append(np.quantile(allc, 1 - q, axis=0))
