@@ -1,6 +1,7 @@
-"""Neighbour lists of a batch: per-variant jax-md lists padded to a common capacity, checked against a
-KD-tree so that no contact is ever missing, and the contact memory (which pairs were ever in contact)
-carried over from one list to the next when a list is rebuilt."""
+"""Neighbour lists of a batch: per-variant jax-md lists, checked against a KD-tree so that no contact
+is ever missing, cut to the pairs within a skin of contact and padded to a common capacity, and the
+contact memory (which pairs were ever in contact) carried over from one list to the next when a list
+is rebuilt."""
 from __future__ import annotations
 
 import dataclasses
@@ -37,10 +38,10 @@ class NeighbourGeometry:
         return NeighbourGeometry(2.0 * rmax * (1.0 + 1e-6), skin_fraction * rmean, int(min_capacity))
 
     def with_capacity_for(self, packings: Sequence[Packing], multiplier: float = 2.0) -> "NeighbourGeometry":
-        """The same geometry with ``min_capacity`` = multiplier x the most candidate pairs
-        (centres closer than r_contact + skin, KD-tree on the host) of any of the packings."""
-        reach = 0.5 * (self.r_contact_m + self.skin_m)
-        most = max(pair_overlaps(p.positions_m, np.full(p.n, reach), p.cell_m)[0].size for p in packings)
+        """The same geometry with ``min_capacity`` = multiplier x the most pairs that enter the
+        step (centres closer than R_i + R_j + skin, :meth:`Neighbours.near_pairs`; KD-tree on
+        the host) of any of the packings."""
+        most = max(pair_overlaps(p.positions_m, p.radii_m + 0.5 * self.skin_m, p.cell_m)[0].size for p in packings)
         return dataclasses.replace(self, min_capacity=int(np.ceil(multiplier * most)) + 16)
 
 
@@ -54,6 +55,7 @@ class Neighbours:
             format=partition.OrderedSparse, capacity_multiplier=capacity_multiplier, disable_cell_list=disable)
         self.fns = make(False)
         self._make = make
+        self.skin = float(skin)
         self.reallocations = 0
         self.brute_force = False
         self._update = jax.jit(lambda s, nb, H: nb.update(s, box=H))
@@ -82,14 +84,41 @@ class Neighbours:
             new = self.allocate(s, H, radii)
         return new
 
-    def padded(self, nb, capacity, N):
-        idx = np.asarray(nb.idx)
-        P = idx.shape[1]
-        if P > capacity:
-            raise NeighborListError(f"pair list of {P} exceeds capacity {capacity}")
-        out = np.full((2, capacity), N, dtype=np.int32)
-        out[:, :P] = idx
-        return out
+    def near_pairs(self, nb, s, H, radii) -> np.ndarray:
+        """(2, M) the pairs of ``nb`` whose centres are closer than R_i + R_j + skin (host).
+
+        The list is built with one cutoff for every pair, twice the largest radius; in a broad
+        powder most of those pairs are far from touching (the regular Cu powder of
+        data_synthetic, N = 1 000: 4 520 of 13 758 listed pairs are within a skin of contact),
+        and every pair slot costs work in each CG product of every step. A pair beyond
+        R_i + R_j + skin cannot touch before ``engine.skin_exhausted`` asks for a rebuild: that
+        test bounds the change of every pair vector for the cutoff 2 r_max, and its bound
+        (c + 2 m) / (1 - phi) - c grows with c, so it holds for each smaller R_i + R_j too.
+        """
+        return near_pairs(nb.idx, s, H, radii, self.skin)
+
+
+def near_pairs(idx, s, H, radii, skin) -> np.ndarray:
+    """(2, M) the listed pairs of a padded (2, P) list ``idx`` closer than R_i + R_j + skin (m),
+    with the engine's branch vectors (nearest image in fractional coordinates, x = H s)."""
+    idx = np.asarray(idx)
+    radii = np.asarray(radii, np.float64)
+    N = radii.size
+    pairs = idx[:, idx[0] < N]
+    ds = np.asarray(s, np.float64)[pairs[1]] - np.asarray(s, np.float64)[pairs[0]]
+    ds -= np.round(ds)
+    d = np.linalg.norm(ds @ np.asarray(H, np.float64).T, axis=1)
+    return pairs[:, d < radii[pairs[0]] + radii[pairs[1]] + skin]
+
+
+def pad_pairs(pairs, capacity: int, N: int) -> np.ndarray:
+    """(2, capacity) int32 pair list: ``pairs`` (2, M) then padding N."""
+    M = pairs.shape[1]
+    if M > capacity:
+        raise NeighborListError(f"pair list of {M} exceeds capacity {capacity}")
+    out = np.full((2, capacity), N, dtype=np.int32)
+    out[:, :M] = pairs
+    return out
 
 
 def holds(s, H, nb, radii) -> bool:
@@ -132,19 +161,28 @@ def ever_keys_of(b, idx_b, aux_b):
 class ContactMemory:
     """Which pairs of each variant were ever in contact (keys i * N + j), carried from one padded
     pair list to the next, so that a pair that opened is not treated as a fresh one when its list
-    is rebuilt; ``capacity`` is the common padded length of the lists."""
+    is rebuilt; ``capacity`` is the common padded length of the lists, grown by ``growth`` when a
+    list needs more (each growth recompiles the chunk)."""
 
-    def __init__(self, n_particles: int, capacity: int, initial_keys):
-        self.N, self.capacity = n_particles, capacity
+    def __init__(self, n_particles: int, capacity: int, initial_keys, growth: float = 1.5):
+        self.N, self.capacity, self.growth = n_particles, capacity, float(growth)
         self.keys = [np.asarray(k, np.int64) if k is not None else np.zeros(0, np.int64) for k in initial_keys]
 
-    def fresh(self, b, nbr: Neighbours, nb, old_idx=None, old_ever=None):
+    def fits(self, n_pairs: int) -> bool:
+        """True if ``n_pairs`` fit the capacity; otherwise the capacity grows to fit them."""
+        if n_pairs <= self.capacity:
+            return True
+        self.capacity = int(np.ceil(self.growth * n_pairs))
+        return False
+
+    def fresh(self, b, pairs, old_idx=None, old_ever=None):
         """(padded idx, ever-in-contact flags, pairs ever in contact but outside the new list) of
-        variant b's new list ``nb``; the flags of its previous list (old_idx, old_ever) are kept."""
+        variant b's new pair list ``pairs`` (2, M); the flags of its previous list (old_idx,
+        old_ever) are kept."""
         if old_idx is not None:
             keys, ok = pair_keys(old_idx, self.N)
             self.keys[b] = np.union1d(self.keys[b], keys[np.asarray(old_ever)[ok]])
-        idx = nbr.padded(nb, self.capacity, self.N)
+        idx = pad_pairs(pairs, self.capacity, self.N)
         keys, ok = pair_keys(idx, self.N)
         ever = np.zeros(self.capacity, bool)
         ever[np.flatnonzero(ok)] = np.isin(keys, self.keys[b])

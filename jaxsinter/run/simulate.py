@@ -91,10 +91,11 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     states = [_with_coarsening(initial_states[b], dtype) if initial_states is not None and initial_states[b] is not None
               else _initial_state(p, dtype) for b, p in enumerate(packings)]
     lists = [nbr.allocate(st.s, st.H, p.radii_m) for st, p in zip(states, packings)]
-    memory = ContactMemory(packings[0].n, max([int(nb.idx.shape[1]) for nb in lists] + [int(geo.min_capacity)]),
-                           initial_ever_keys or [None] * B)
+    near = [nbr.near_pairs(nb, st.s, st.H, p.radii_m) for nb, st, p in zip(lists, states, packings)]
+    capacity = max([int(np.ceil(capacity_multiplier * pr.shape[1])) for pr in near] + [int(geo.min_capacity)])
+    memory = ContactMemory(packings[0].n, capacity, initial_ever_keys or [None] * B, capacity_multiplier)
     data = _run_data(packings, schedules, cells, stops, geo, dtype)
-    batch = _initial_batch(states, lists, params, data, tangents, memory, nbr, options, dtype, shard)
+    batch = _initial_batch(states, lists, near, params, data, tangents, memory, options, dtype, shard)
     recorder = Recorder(packings, stops, data, options, stall, on_chunk, progress)
     chunk_b, chunk_jvp_b = _compiled_chunks(options)
     n_dev = len(jax.devices()) if shard else 1
@@ -249,12 +250,13 @@ class _Batch:
         return out
 
 
-def _initial_batch(states, lists, params, data, tangents, memory: ContactMemory, nbr: Neighbours,
+def _initial_batch(states, lists, near, params, data, tangents, memory: ContactMemory,
                    options: StepOptions, dtype, shard: bool) -> _Batch:
-    """The whole batch on the device(s): states, padded pair lists with their contact memory,
-    parameters, run data, and zero state tangents when derivatives are asked for."""
+    """The whole batch on the device(s): states, padded pair lists (the near pairs of each jax-md
+    list) with their contact memory, parameters, run data, and zero state tangents when
+    derivatives are asked for."""
     B = len(states)
-    fresh = [memory.fresh(b, nbr, nb) for b, nb in enumerate(lists)]
+    fresh = [memory.fresh(b, pairs) for b, pairs in enumerate(near)]
     aux = _stack([engine.initial_aux(st, memory.capacity, dtype, options.rotations) for st in states])
     aux = aux._replace(ever=jnp.asarray(np.stack([f[1] for f in fresh])))
     data_b = _stack(data)._replace(opened_outside=jnp.asarray([f[2] for f in fresh], jnp.int32))
@@ -286,19 +288,21 @@ def _rebuild_neighbours(batch: _Batch, frozen, done, nbr: Neighbours, memory: Co
     """Rebuild the lists of the variants frozen for a rebuild, grow the common capacity if a list
     needs more, re-pad the pair lists (carrying contact memory over) and unfreeze them."""
     new_lists = list(batch.lists)
+    idx_np, ever_np = np.asarray(batch.idx), np.asarray(batch.aux.ever)
+    N = packings[0].n
+    # a variant that is not rebuilt keeps its pairs (its skin test refers to its last rebuild)
+    near = [idx_np[k][:, idx_np[k][0] < N] for k in range(batch.active.size)]
     for k in np.flatnonzero(frozen & ~done):
         st = batch.variant_state(k)
-        new_lists[k] = nbr.rebuild(st.s, st.H, batch.lists[k], packings[batch.active[k]].radii_m)
-    need = max(int(nb.idx.shape[1]) for nb in new_lists)
-    occupancy_grew = need > memory.capacity
-    if occupancy_grew:
-        memory.capacity = int(need)
-    idx_np, ever_np = np.asarray(batch.idx), np.asarray(batch.aux.ever)
+        radii = packings[batch.active[k]].radii_m
+        new_lists[k] = nbr.rebuild(st.s, st.H, batch.lists[k], radii)
+        near[k] = nbr.near_pairs(new_lists[k], st.s, st.H, radii)
+    occupancy_grew = not memory.fits(max(pr.shape[1] for pr in near))
     opened = np.asarray(batch.data.opened_outside)
     idx_list, ever_list, outside = [], [], []
     for k, b in enumerate(batch.active):
         if (frozen[k] and not done[k]) or occupancy_grew:
-            i, e, o = memory.fresh(b, nbr, new_lists[k], idx_np[k], ever_np[k])
+            i, e, o = memory.fresh(b, near[k], idx_np[k], ever_np[k])
         else:
             i, e, o = idx_np[k], ever_np[k], int(opened[k])
         idx_list.append(i); ever_list.append(e); outside.append(o)
