@@ -2,35 +2,21 @@
 $JAXSINTER_FITTING_CACHE or ~/.cache/jaxsinter/fitting; the cache key contains a hash of the
 engine sources, so a changed engine re-simulates).
 
-Why two recovery checks. The measured curves are finite-N simulations (N = 300) of one packing
-realisation of a broad powder; the Theta needed to reach a given density varies by ~12 % from
-seed to seed at N = 300 (more at smaller N). A fit with the fitter's own, independent seeds can
-therefore not recover Delta_ref to 3 % at CI sizes, however good the machinery. So:
+The measured curves are engine runs (data_synthetic/make_data.py) of one packing realisation per
+data set at N = 1 000, made at half the fitter's step; the fitter runs its own seeds at its own N
+(the settings of data_synthetic/calibrate.toml and predict.toml, what `fitting demo` runs, so in
+one CI job these master curves come from the demo's cache). Two recovery checks:
 
   (a) machinery check: the fitter is given the data's OWN packing realisation (the test reads the
       seed and N from ground_truth.json; the fitter never does) and must recover Delta_ref and Q_b
-      within 3 % at the data's noise sigma = 0.002, from Delta_ref/10 and 0.8 Q_b;
-  (b) transfer check: the fitter's own seeds (independent of the data, smaller N in CI): the truth
-      lies within 2 se_total for both parameters, with se_total including the seed spread.
+      within 3 % at the data's noise sigma = 0.002, from Delta_ref/10 and 0.8 Q_b; on the same
+      packing the engine at the fitter's step reproduces the noise-free data at every sampled time;
+  (b) transfer check: the fitter's own seeds at its default N: the truth lies within 2 se_total for
+      both parameters, with se_total including the seed spread, and the reported Delta_ref-Q_b
+      correlation agrees with one measured by profiling.
 
-The porous prediction is checked (a)-style too: with the data's own porous realisation and the
-parameters of (a), RMS < 0.005 without refit and clearly worse with Delta_ref doubled. With
-independent porous seeds the RMS is dominated by the realisation spread (the porous sample's
-initial density alone varies by ~0.005 from seed to seed at N = 300, more at N = 80); it is
-reported (``-s``/stdout) and only checked against the prediction band and a loose bound.
-
-Measured on the data as first generated (commit 7ee2fbf; since regenerated at half the fitter's step): (a) Delta_ref/true = 1.0042 (GN SE 0.26 %),
-Q_b/true = 1.0048 (SE 0.51 kJ/mol), sigma 0.0019; (b) N_FIT = 80, seeds 11-13: ln Delta_ref
-+0.242 (1.28 se_total, seed spread 0.164), Q_b 106.5 kJ/mol (1.19 se_total); porous RMS with
-the own realisation 0.0021 (Delta_ref x2: 0.036), with independent seeds at N = 80 0.0104
-(Delta_ref x2: 0.053) - so RMS < 0.005 is not reachable with independent seeds at this N.
-The end densities of the noise-free data (data_synthetic/make_data.py, GENERATION_OPTIONS: half
-the fitter's step, max_delta_fraction 0.025) are reproduced at the fitter's step on the same packing
-within 0.002 (asserted below).
-
-All simulations are shared through module-scoped fixtures (one ``simulate_batch`` per sample and
-seed set); the same N_FIT and seeds as notebooks/calibration.ipynb are used so that the notebook
-test reuses the disk cache in the same CI job.
+The issue's bounds on three data sets (Delta_ref within 5 %, Q_b within 3 %) and on the porous
+prediction (RMS <= 0.004) are tests/test_fitting_representative.py.
 """
 import copy
 import json
@@ -48,9 +34,6 @@ from fitting.measured import read_sample
 DATA = pathlib.Path(__file__).resolve().parent.parent / "data_synthetic"
 pytestmark = pytest.mark.slow
 
-N_FIT = 80  # fitter's independent seeds in CI (same as the notebook's NB_N default)
-SEEDS_REGULAR = [11, 12, 13]
-SEEDS_POROUS = [21, 22, 23]
 NAMES = ("log_delta_ref", "Q_b")
 
 
@@ -82,50 +65,55 @@ def _initial(truth):
 
 @pytest.fixture(scope="module")
 def own_masters(truth, configs, samples):
-    """The data's own packing realisations (regular, porous) at the data's N: the test, not the
-    fitter, takes the seeds from ground_truth.json."""
-    cr, cp = configs
-    reg, por = samples
+    """The data's own regular packing realisation at the data's N: the test, not the fitter, takes
+    the seed and N from ground_truth.json."""
+    cr, _ = configs
     n = int(truth["n_particles"])
-    m_reg = mdl.simulate_master_curves(reg.meta, [truth["packing_seeds"]["regular"]],
-                                       _settings(cr, n_particles=n, stop_density=0.89), log=None)
-    m_por = mdl.simulate_master_curves(por.meta, [truth["packing_seeds"]["porous"]],
-                                       _settings(cp, n_particles=n, stop_density=0.78), log=None)
-    return m_reg, m_por
+    stop = max(truth["samples"]["regular"][r]["final_density_noise_free"] for r in ("ramp5", "ramp20", "iso1323")) + 0.01
+    return mdl.simulate_master_curves(samples[0].meta, [truth["packing_seeds"]["regular"]],
+                                      _settings(cr, n_particles=n, stop_density=stop), log=None)
 
 
 @pytest.fixture(scope="module")
 def fitter_masters(configs, samples):
-    """The fitter's own (independent) seeds at N_FIT, stop densities as the configs give them."""
+    """The fitter's own (independent) seeds at its default N and step (the configs as they are)."""
     cr, cp = configs
     reg, por = samples
-    m_reg = mdl.simulate_master_curves(reg.meta, SEEDS_REGULAR, _settings(cr, n_particles=N_FIT), log=None)
-    m_por = mdl.simulate_master_curves(por.meta, SEEDS_POROUS, _settings(cp, n_particles=N_FIT), log=None)
-    return m_reg, m_por
+    return (mdl.simulate_master_curves(reg.meta, _seeds(cr), cal.engine_settings(cr), log=None),
+            mdl.simulate_master_curves(por.meta, _seeds(cp), cal.engine_settings(cp), log=None))
+
+
+def _seeds(cfg):
+    return [int(x) for x in cfg["simulation"]["seeds"]]
 
 
 @pytest.fixture(scope="module")
 def own_fit(truth, own_masters, samples):
-    res = cal.calibrate(samples[0].runs, own_masters[0], NAMES, _initial(truth), {}, truth["T_ref_K"],
+    res = cal.calibrate(samples[0].runs, own_masters, NAMES, _initial(truth), {}, truth["T_ref_K"],
                         seeds=[truth["packing_seeds"]["regular"]])
     return res, cal.result_json(res)
 
 
 @pytest.fixture(scope="module")
-def transfer_fit(truth, fitter_masters, samples):
+def transfer_fit(truth, configs, fitter_masters, samples):
     res = cal.calibrate(samples[0].runs, fitter_masters[0], NAMES, _initial(truth), {}, truth["T_ref_K"],
-                        seeds=SEEDS_REGULAR)
+                        seeds=_seeds(configs[0]))
     return res, cal.result_json(res)
 
 
-def test_own_realisation_reproduces_the_noise_free_data(truth, own_masters):
-    """At the fitter's step the engine reproduces the data generator's noise-free end densities on
-    the same packing (made at half that step, make_data.GENERATION_OPTIONS): the step does not
-    matter at the noise level."""
-    for m, sample in zip(own_masters, ("regular", "porous")):
-        for run, v in truth["samples"][sample].items():
-            rho = float(mdl.master_at_theta(m[0].arrays(), v["theta_end_m6_per_J"]))
-            assert abs(rho - v["final_density_noise_free"]) < 0.002, (sample, run, rho, v)
+def test_own_realisation_reproduces_the_noise_free_data(truth, own_masters, samples):
+    """At the fitter's step the engine reproduces the data generator's noise-free curves on the same
+    packing (made at half that step, make_data.GENERATION_OPTIONS) at every sampled time, within
+    the data's noise sigma: the step does not matter at the noise level."""
+    m = own_masters[0].arrays()
+    for run in samples[0].runs:
+        v = truth["samples"]["regular"][run.name]
+        theta = mdl.theta_on_times(run.time_s, run.temperature_K, truth["log_delta_ref"], truth["Q_b_J_per_mol"],
+                                   truth["T_ref_K"])
+        rho = np.asarray(mdl.master_at_theta(m, theta))
+        err = np.max(np.abs(rho - np.asarray(v["relative_density_noise_free"])))
+        assert err < truth["noise_sigma_density"], (run.name, err)
+        assert float(theta[-1]) == pytest.approx(v["theta_end_m6_per_J"], rel=1e-4)
 
 
 def test_machinery_recovers_delta_ref_and_q_within_3_percent_with_own_realisation(own_fit, truth):
@@ -145,7 +133,7 @@ def test_machinery_recovers_delta_ref_and_q_within_3_percent_with_own_realisatio
 def test_transfer_with_independent_seeds_truth_within_two_se_total(transfer_fit, truth):
     res, d = transfer_fit
     p = d["parameters"]
-    assert d["n_simulations"] == len(d["seeds"]) == len(SEEDS_REGULAR)
+    assert d["n_simulations"] == len(d["seeds"]) >= 3
     msg = []
     for name, true in (("log_delta_ref", truth["log_delta_ref"]), ("Q_b", truth["Q_b_J_per_mol"])):
         se = p[name]["se_total"]
@@ -156,7 +144,7 @@ def test_transfer_with_independent_seeds_truth_within_two_se_total(transfer_fit,
         assert p[name]["seed_spread"] > 0  # se_total contains the realisation spread
         assert se > p[name]["se_gauss_newton"]
         assert abs(p[name]["value"] - true) <= 2 * se, msg
-    print("\n(b) transfer (N_FIT = %d, seeds %s):\n  " % (N_FIT, SEEDS_REGULAR) + "\n  ".join(msg))
+    print("\n(b) transfer (seeds %s):\n  " % d["seeds"] + "\n  ".join(msg))
     # and the error model is not absurdly loose: below a factor ~1.6 on Delta, < 15 kJ/mol on Q_b
     assert p["log_delta_ref"]["se_total"] < 0.5
     assert p["Q_b"]["se_total"] < 15e3
@@ -185,31 +173,26 @@ def _predict(runs, masters, d, override=None):
     return prd.predict_runs(runs, masters, values, d["T_ref_K"], prd.parameter_covariance(d), names, 100, 0.95)
 
 
-def test_porous_prediction_without_refit(own_fit, transfer_fit, own_masters, fitter_masters, samples):
-    """Own porous realisation + parameters of (a): RMS < 0.005, Delta_ref doubled clearly worse.
-    Independent porous seeds + parameters of (b): RMS reported; checked against a loose bound."""
-    _, d = own_fit
+def test_porous_prediction_band_and_sensitivity(transfer_fit, fitter_masters, samples):
+    """The porous sample predicted without refit from (b), on the fitter's own porous seeds: the band
+    holds the measured points (within twice the noise), and Delta_ref doubled predicts clearly
+    worse (the prediction tests the parameters, not only the powder)."""
+    _, d = transfer_fit
     runs = samples[1].runs
-    pred = _predict(runs, own_masters[1], d)
-    doubled = _predict(runs, own_masters[1], d, {"log_delta_ref": d["parameters"]["log_delta_ref"]["value"] + math.log(2)})
-    _, dt = transfer_fit
-    indep = _predict(runs, fitter_masters[1], dt)
-    indep2 = _predict(runs, fitter_masters[1], dt, {"log_delta_ref": dt["parameters"]["log_delta_ref"]["value"] + math.log(2)})
-    print(f"\nporous RMS: own realisation {pred.rms['all']:.4f} (Delta_ref x2: {doubled.rms['all']:.4f}); "
-          f"independent seeds N={N_FIT} {indep.rms['all']:.4f} (Delta_ref x2: {indep2.rms['all']:.4f})")
-    assert pred.rms["all"] < 0.005, pred.rms
-    assert doubled.rms["all"] > 2 * pred.rms["all"] and doubled.rms["all"] > 0.005, (pred.rms, doubled.rms)
-    assert indep.rms["all"] < 0.03, indep.rms
-    for r, lo, hi in zip(indep.runs, indep.band_lo, indep.band_hi):
+    pred = _predict(runs, fitter_masters[1], d)
+    doubled = _predict(runs, fitter_masters[1], d, {"log_delta_ref": d["parameters"]["log_delta_ref"]["value"] + math.log(2)})
+    print(f"\nporous RMS {pred.rms['all']:.4f} (Delta_ref x2: {doubled.rms['all']:.4f})")
+    assert doubled.rms["all"] > 2 * pred.rms["all"] and doubled.rms["all"] > 0.01, (pred.rms, doubled.rms)
+    for r, lo, hi in zip(pred.runs, pred.band_lo, pred.band_hi):
         assert np.all(hi >= lo) and np.max(hi - lo) > 0
         inside = np.mean((r.relative_density >= lo - 0.004) & (r.relative_density <= hi + 0.004))
         assert inside > 0.8, (r.name, inside)
 
 
-def test_isothermal_alone_flags_q_b(truth, fitter_masters, samples):
+def test_isothermal_alone_flags_q_b(truth, configs, fitter_masters, samples):
     runs = [r for r in samples[0].runs if r.name == "iso1323"]
     with pytest.warns(UserWarning, match="Q_b"):
-        res = cal.calibrate(runs, fitter_masters[0], NAMES, _initial(truth), {}, truth["T_ref_K"], seeds=SEEDS_REGULAR)
+        res = cal.calibrate(runs, fitter_masters[0], NAMES, _initial(truth), {}, truth["T_ref_K"], seeds=_seeds(configs[0]))
     d = cal.result_json(res)
     assert not d["identifiability"]["identifiable"]
     assert "Q_b" in d["identifiability"]["not_identifiable"]
@@ -223,7 +206,6 @@ def test_isothermal_alone_flags_q_b(truth, fitter_masters, samples):
 def test_run_calibration_end_to_end_uses_the_shared_cache(configs, truth, fitter_masters):
     """The config-driven path (what `fitting calibrate` runs) gives the same fit from the cache."""
     cfg = copy.deepcopy(configs[0])
-    cfg["simulation"].update(n_particles=N_FIT, seeds=SEEDS_REGULAR)
     cfg["initial"] = dict(delta_ref_m6_per_J_s=truth["delta_ref_m6_per_J_s"] / 10.0,
                           Q_b_kJ_per_mol=0.8 * truth["Q_b_J_per_mol"] / 1e3)
     res = cal.run_calibration(cfg, log=None)
