@@ -14,6 +14,8 @@
    central differences of the same loop (``value`` mode at ln Delta_ref +- h). Each mode runs in
    its own subprocess; peak memory = VmHWM of /proc/self/status (resident high-water mark,
    includes XLA's buffers) minus the value after setup.
+3. The bundled calibration as ``fitting demo`` runs it (its N and seeds), from an empty cache:
+   packing, engine and fit time.
 """
 from __future__ import annotations
 
@@ -185,6 +187,33 @@ def calibration_cost(n_values=(100, 200), stop_density: float = 0.80, n_extrapol
                                                                      "each with k tangent directions"))
 
 
+def bundled_calibration_cost() -> dict:
+    """One calibration as ``fitting demo`` runs it (data_synthetic/calibrate.toml: the fitter's N
+    and seeds) from an empty temporary cache, split into packing, engine runs and fit (s)."""
+    import tempfile
+
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    from . import calibrate as cal
+    from .cli import DATA
+
+    cfg = cal.load_config(DATA / "calibrate.toml")
+    with tempfile.TemporaryDirectory() as cache:
+        cfg["simulation"]["cache_dir"] = cache
+        t0 = time.time()
+        res = cal.run_calibration(cfg, log=None)
+        wall = time.time() - t0
+    infos = [m.info for m in res.masters]
+    packing = float(infos[0]["packing_s"])  # the packings of the whole batch (every seed's info carries it)
+    simulate = float(res.timings["simulate_s"])
+    return dict(n_particles=int(infos[0]["n_particles"]), seeds=[int(i["seed"]) for i in infos],
+                steps=[int(i["n_steps"]) for i in infos], stop_density=float(infos[0]["stop_density"]),
+                wall_s=wall, packing_s=packing, engine_s=simulate - packing, fit_s=wall - simulate,
+                note="engine_s: the batched engine runs of every seed (with compilation); fit_s: everything "
+                     "after the simulations (surrogate fits per seed, standard errors)")
+
+
 def surrogate_fit_cost() -> dict:
     """Wall time of a Theta-surrogate multi-start fit (analytic master curve, 3 runs x 80 points)."""
     import jax
@@ -279,6 +308,8 @@ def run(quick: bool = False) -> dict:
     out = dict(surrogate_fit=surrogate_fit_cost())
     out["calibration_engine_cost"] = calibration_cost((60, 120) if quick else (100, 200),
                                                       0.72 if quick else 0.80)
+    if not quick:
+        out["bundled_calibration"] = bundled_calibration_cost()
     out["gradient_modes"] = gradient_modes(n=30 if quick else 40, n_chunks=4 if quick else 6,
                                            chunk_steps=25 if quick else 50)
     out["wall_s"] = time.time() - t0

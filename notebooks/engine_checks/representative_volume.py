@@ -1,6 +1,6 @@
 """Representative volume of the regular Cu powder: how the reduced time to a density varies with N.
 
-    python notebooks/engine_checks/representative_volume.py [--n 100 200 400 800] [--seeds 1 2 3]
+    python notebooks/engine_checks/representative_volume.py [--n 100 200 400 800] [--seeds 1 2 3] [--append]
 
 For each particle count N and packing seed: one free-sintering engine run (isothermal 1323 K, the
 default StepOptions, neck moments on) of the regular powder of data_synthetic/regular.json (lognormal
@@ -84,9 +84,12 @@ def main(argv=None):
     ap.add_argument("--n", type=int, nargs="+", default=[100, 200, 400, 800])
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2, 3])
     ap.add_argument("--out", default=str(pathlib.Path(__file__).with_suffix(".json")))
+    ap.add_argument("--append", action="store_true", help="keep the rows of --out for the (N, seed) not run now")
     a = ap.parse_args(argv)
     meta = json.loads((ROOT / "data_synthetic" / "regular.json").read_text())
     rows = []
+    if a.append and pathlib.Path(a.out).exists():
+        rows = [r for r in json.loads(pathlib.Path(a.out).read_text())["rows"] if not (r["n"] in a.n and r["seed"] in a.seeds)]
     for n in a.n:
         for s in a.seeds:
             rows.append(one_run(meta, n, s))
