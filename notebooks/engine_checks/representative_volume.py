@@ -13,21 +13,26 @@ seed-to-seed scatter of a one-seed fit, the spread / sqrt(n_seeds) that of an n-
 mean shift against the largest N estimates the finite-size bias. Writes a JSON table next to this
 script (``representative_volume.json``) with the wall times (on whatever machine runs it).
 
-Measured (representative_volume.json; 2-core x86_64 shared with other jobs, so wall times are
-loaded; seeds 1-3; spreads are sample standard deviations of ln Theta at 0.70 / 0.75 / 0.80 / 0.85):
+Measured (representative_volume.json; 2-core x86_64, N 100-400 shared with other jobs, so wall
+times are loaded; N 800 run after the pair-list cut of run/neighbours.py, 77-90 s per run; seeds
+1-3; spreads are sample standard deviations of ln Theta at 0.70 / 0.75 / 0.80 / 0.85):
 
-    N     steps to 0.85     seed spread                   shift of the mean vs N = 400
-    100   2037-2352         0.098 0.086 0.109 0.120       -0.085 -0.065 -0.058 -0.048
-    200   2703-2831         0.091 0.068 0.053 0.045       +0.048 +0.021 +0.017 +0.021
-    400   3585-3912         0.056 0.043 0.041 0.038        0
+    N     steps to 0.85     seed spread                   shift of the mean vs N = 800
+    100   2037-2352         0.098 0.086 0.109 0.120       -0.082 -0.060 -0.054 -0.047
+    200   2703-2831         0.091 0.068 0.053 0.045       +0.051 +0.025 +0.021 +0.021
+    400   3585-3912         0.056 0.043 0.041 0.038       +0.003 +0.004 +0.004 +0.000
+    800   4507-5141         0.090 0.083 0.083 0.080        0
 
-So a one-seed fit scatters by 9-12 % in Delta_ref at N = 100, 5-9 % at 200, 4-6 % at 400 (about
-N^-1/2); the mean of the fitter's three seeds by 2.2-3.3 % at N = 400. The shifts of the means are
-within 1.3 of their standard errors (sqrt(se_N^2 + se_400^2), 0.04-0.07): the finite-size bias is
-not resolved from the seed spread with three seeds, and is below ~10 % at N = 100 and ~5 % at 200.
-The step count grows with N (the step is set by the most restrictive of more necks): cost per run
-grows faster than N. The N = 800 run of seed 1 stopped on its first chunk with SolverError (CG at
-cg_maxiter = 2000, relative residual 3.1e-5 > 1e-6) at the default options.
+So a one-seed fit scatters by 4-12 % in Delta_ref at N = 100-800; with three seeds a sample
+standard deviation is itself uncertain by a factor ~2, so the N = 800 spread (0.08-0.09, one seed
+0.15 slower than the others) does not contradict the ~1/sqrt(N) trend of 100-400. The mean of
+three seeds at N = 400 and at N = 800 agree within 0.004 in ln Theta (standard error of the
+difference ~0.06): no finite-size bias between them is resolved, and none above ~10 % between
+N = 100 and 800. The step count grows with N (the step is set by the most restrictive of more
+necks). With the default options every run finished; the N = 800 run that stopped on SolverError
+(CG at cg_maxiter = 2000) with the former 3x3 block preconditioner finished with the coupled 6x6 one
+(4 777 steps). What the fitter's default N = 400 gives on data of N = 1 000:
+tests/test_fitting_representative.py (Delta_ref within 5 %, Q_b within 3 % on three data sets).
 """
 from __future__ import annotations
 
