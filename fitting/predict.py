@@ -14,12 +14,11 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import functools
 import json
 import pathlib
 import time
 import warnings
-
-import functools
 
 import jax
 import jax.numpy as jnp
@@ -77,10 +76,14 @@ def load_params(path) -> dict:
 
 
 @functools.partial(jax.jit, static_argnums=(4,))
-def _density_of_draws(master: dict, t, T, draws: dict, T_ref: float):
-    """(n_draws, n) densities of one run on one master curve, one compiled and vmapped
-    evaluation for all parameter draws (``draws``: parameter -> (n_draws,) values)."""
-    return jax.vmap(lambda p: mdl.observe(master, t, T, p, T_ref)["relative_density"])(draws)
+def _observe_draws(master: dict, t, T, draws: dict, T_ref: float):
+    """((n_draws, n) densities, (n_draws, n) Theta) of one run on one master curve, one compiled
+    and vmapped evaluation for all parameter draws (``draws``: parameter -> (n_draws,) values)."""
+    def one(p):
+        o = mdl.observe(master, t, T, p, T_ref)
+        return o["relative_density"], o["theta"]
+
+    return jax.vmap(one)(draws)
 
 
 def predict_runs(runs, masters, values: dict, T_ref: float, cov=None, names=(), n_draws: int = 200,
@@ -104,16 +107,17 @@ def predict_runs(runs, masters, values: dict, T_ref: float, cov=None, names=(), 
             v = dict(values)
             v.update({n: float(x[i]) for i, n in enumerate(names)})
             draws.append(v)
-    stacked = {k: jnp.asarray([v[k] for v in draws]) for k in draws[0]}
+    stacked = {k: jnp.asarray([v[k] for v in draws]) for k in draws[0]}  # row 0: the values themselves
     pred, per, lo, hi, rms, beyond = [], [], [], [], {}, []
     sq = []
     for r in runs:
         t, T = jnp.asarray(r.time_s), jnp.asarray(r.temperature_K)
-        obs = [mdl.observe(a, t, T, values, T_ref) for a in arrs]
-        ps = np.array([np.asarray(o["relative_density"]) for o in obs])
-        beyond.append(np.any([quality.beyond_master(o["theta"], m.log_theta[-1]) for o, m in zip(obs, masters)], axis=0))
+        obs = [tuple(np.asarray(x) for x in _observe_draws(a, t, T, stacked, float(T_ref))) for a in arrs]
+        ps = np.array([rho[0] for rho, _ in obs])
+        beyond.append(np.any([quality.beyond_master(theta[0], m.log_theta[-1]) for (_, theta), m in zip(obs, masters)],
+                             axis=0))
         mean = ps.mean(axis=0)
-        allc = np.concatenate([np.asarray(_density_of_draws(a, t, T, stacked, float(T_ref))) for a in arrs])
+        allc = np.concatenate([rho for rho, _ in obs])
         q = (1 - level) / 2
         lo.append(np.quantile(allc, q, axis=0))
         hi.append(np.quantile(allc, 1 - q, axis=0))

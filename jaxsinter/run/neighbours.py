@@ -101,14 +101,18 @@ class Neighbours:
 def near_pairs(idx, s, H, radii, skin) -> np.ndarray:
     """(2, M) the listed pairs of a padded (2, P) list ``idx`` closer than R_i + R_j + skin (m),
     with the engine's branch vectors (nearest image in fractional coordinates, x = H s)."""
-    idx = np.asarray(idx)
     radii = np.asarray(radii, np.float64)
-    N = radii.size
-    pairs = idx[:, idx[0] < N]
+    pairs = listed_pairs(idx, radii.size)
     ds = np.asarray(s, np.float64)[pairs[1]] - np.asarray(s, np.float64)[pairs[0]]
     ds -= np.round(ds)
     d = np.linalg.norm(ds @ np.asarray(H, np.float64).T, axis=1)
     return pairs[:, d < radii[pairs[0]] + radii[pairs[1]] + skin]
+
+
+def listed_pairs(idx, N: int) -> np.ndarray:
+    """(2, M) the pairs of a padded (2, P) pair list (padding = N dropped)."""
+    idx = np.asarray(idx)
+    return idx[:, idx[0] < N]
 
 
 def pad_pairs(pairs, capacity: int, N: int) -> np.ndarray:

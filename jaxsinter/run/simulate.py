@@ -32,7 +32,7 @@ from ..core.schedule import Schedule
 from ..errors import InputError
 from .control import OBSERVABLE_UNITS, CellControl, RunResult, StopCondition  # noqa: F401 (re-exported)
 from .health import StallCheck
-from .neighbours import DISPLACEMENT, ContactMemory, NeighbourGeometry, Neighbours
+from .neighbours import DISPLACEMENT, ContactMemory, NeighbourGeometry, Neighbours, listed_pairs
 from .record import Recorder
 
 __all__ = ["simulate", "simulate_batch", "batch_is_sharded", "CellControl", "StopCondition", "RunResult",
@@ -289,9 +289,8 @@ def _rebuild_neighbours(batch: _Batch, frozen, done, nbr: Neighbours, memory: Co
     needs more, re-pad the pair lists (carrying contact memory over) and unfreeze them."""
     new_lists = list(batch.lists)
     idx_np, ever_np = np.asarray(batch.idx), np.asarray(batch.aux.ever)
-    N = packings[0].n
     # a variant that is not rebuilt keeps its pairs (its skin test refers to its last rebuild)
-    near = [idx_np[k][:, idx_np[k][0] < N] for k in range(batch.active.size)]
+    near = [listed_pairs(idx_np[k], packings[0].n) for k in range(batch.active.size)]
     for k in np.flatnonzero(frozen & ~done):
         st = batch.variant_state(k)
         radii = packings[batch.active[k]].radii_m
