@@ -197,6 +197,7 @@ def bundled_calibration_cost() -> dict:
     jax.config.update("jax_enable_x64", True)
     from . import calibrate as cal
     from .cli import DATA
+    from .master_worker import default_workers
 
     cfg = cal.load_config(DATA / "calibrate.toml")
     with tempfile.TemporaryDirectory() as cache:
@@ -205,13 +206,17 @@ def bundled_calibration_cost() -> dict:
         res = cal.run_calibration(cfg, log=None)
         wall = time.time() - t0
     infos = [m.info for m in res.masters]
-    packing = float(infos[0]["packing_s"])  # the packings of the whole batch (every seed's info carries it)
     simulate = float(res.timings["simulate_s"])
     return dict(n_particles=int(infos[0]["n_particles"]), seeds=[int(i["seed"]) for i in infos],
                 steps=[int(i["n_steps"]) for i in infos], stop_density=float(infos[0]["stop_density"]),
-                wall_s=wall, packing_s=packing, engine_s=simulate - packing, fit_s=wall - simulate,
-                note="engine_s: the batched engine runs of every seed (with compilation); fit_s: everything "
-                     "after the simulations (surrogate fits per seed, standard errors)")
+                workers=cal.engine_settings(cfg).workers or default_workers(len(infos)),
+                wall_s=wall, simulate_s=simulate, fit_s=wall - simulate,
+                packing_s_per_seed=[float(i["packing_s"]) for i in infos],
+                engine_s_per_seed=[float(i["wall_s"] - i["packing_s"]) for i in infos],
+                note="simulate_s: wall of the master-curve runs (packing and engine, each seed in its own "
+                     "worker process, `workers` at a time, with start-up and compilation); the per-seed "
+                     "times are those of each worker; fit_s: everything after the simulations (surrogate "
+                     "fits per seed, standard errors)")
 
 
 def surrogate_fit_cost() -> dict:

@@ -570,7 +570,8 @@ CONFIG_SECTIONS = {
     "model": {"T_ref_K", "gamma_s_J_m2", "psi_deg", "eta", "fit", *EFFECT_CONFIG_KEYS},
     "initial": {"delta_ref_m6_per_J_s", "Q_b_kJ_per_mol", *EFFECT_CONFIG_KEYS},
     "discover": {"candidates", "margin_bic", "margin_held_out", "max_autocorr_z"},
-    "simulation": {"seeds", "n_particles", "max_delta_fraction", "step_options", "stop_density", "cache_dir"},
+    "simulation": {"seeds", "n_particles", "max_delta_fraction", "step_options", "stop_density", "cache_dir",
+                   "workers"},
     "fit": {"adam_steps", "lm_max_iter", "strain_weight"},
     "band": {"n_draws", "level"},
 }
@@ -610,9 +611,12 @@ def engine_settings(cfg: dict, T_ref_K: float | None = None) -> "mdl.EngineSetti
     opts = step_options_from_config(s.get("step_options", {}))
     if "max_delta_fraction" in s:
         opts = opts._replace(max_delta_fraction=float(s["max_delta_fraction"]))
+    workers = s.get("workers", 0)
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise InputError("[simulation].workers", workers, "must be an integer >= 0 (0 = one process per CPU core)")
     return mdl.EngineSettings(gamma_s=float(m.get("gamma_s_J_m2", 1.72)), psi_deg=float(m.get("psi_deg", 146.0)),
                               eta=float(m.get("eta", 0.01)), T_ref_K=T_ref, n_particles=n, options=opts,
-                              stop_density=float(s.get("stop_density", 0.92)), cache_dir=cache)
+                              stop_density=float(s.get("stop_density", 0.92)), cache_dir=cache, workers=workers)
 
 
 def initial_values(cfg: dict) -> dict:

@@ -83,6 +83,9 @@ class EngineSettings:
       options: the engine's full step options (every field is part of the cache key).
       stop_density: run each realisation (isothermal at T_ref) to this relative density.
       cache_dir: on-disk cache of master curves ('' = no cache).
+      workers: processes that run realisations at once (0 = one per CPU core, at most one per
+        seed; 1 = one after the other in this process). Not part of the cache key: every
+        realisation runs alone, so the count changes the wall time only.
     """
 
     gamma_s: float = 1.72
@@ -93,6 +96,7 @@ class EngineSettings:
     options: StepOptions = StepOptions()
     stop_density: float = 0.92
     cache_dir: str = ""
+    workers: int = 0
 
     @property
     def max_delta_fraction(self) -> float:
@@ -109,6 +113,7 @@ class EngineSettings:
         """Everything a master curve depends on (JSON-serialisable)."""
         d = self.to_json()
         d.pop("cache_dir")
+        d.pop("workers")
         d["n_particles"] = resolve_n_particles(self.n_particles, meta)
         f = meta.get("formers") or None
         d["meta"] = dict(size_distribution=meta.get("size_distribution"),
@@ -175,19 +180,14 @@ def _cached(path: pathlib.Path, material: dict):
 
 
 def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=print) -> list:
-    """One engine run per seed (batched), isothermal at T_ref up to ``settings.stop_density``.
+    """One engine run per seed, isothermal at T_ref up to ``settings.stop_density``.
 
-    The parameters used for the run only rescale Theta -> t; the recorded ``theta`` is exact.
-    Results are cached on disk under ``settings.cache_dir`` (see the module docstring). With a
-    ``log`` the engine shows its progress bar.
+    Each realisation runs alone, with its own neighbour geometry, so a master curve depends on its
+    own seed and settings only, never on which other seeds were simulated with it (the cache key
+    holds those). The runs not in the cache go to ``settings.workers`` processes
+    (:mod:`fitting.master_worker`). Results are cached on disk under ``settings.cache_dir`` (see
+    the module docstring). With a ``log`` a progress bar covers every realisation.
     """
-    from jaxsinter.core.params import make_params
-    from jaxsinter.core.schedule import isothermal
-    from jaxsinter.run.control import StopCondition
-    from jaxsinter.run.simulate import simulate_batch
-
-    from .model import MasterCurve
-
     seeds = [int(s) for s in seeds]
     out = {}
     cache = pathlib.Path(settings.cache_dir) if settings.cache_dir else None
@@ -199,24 +199,17 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
         else:
             todo.append(s)
     if todo:
+        from .master_worker import default_workers, run_realisations
+
         t0 = time.time()
         n = resolve_n_particles(settings.n_particles, meta)
+        workers = min(len(todo), settings.workers) if settings.workers > 0 else default_workers(len(todo))
         if log:
             log(f"simulating {len(todo)} realisation(s) of {meta.get('sample')!r} (N={n}, seeds {todo}) "
-                f"to density {settings.stop_density:g} at {settings.T_ref_K:g} K")
-        packs = [packing_for_sample(meta, s, n, progress=bool(log)) for s in todo]
-        t1 = time.time()
-        T = settings.T_ref_K
-        params = make_params(gamma_s=settings.gamma_s, log_delta_ref=np.log(1e-27), Q_b=1e5,
-                             psi_rad=np.deg2rad(settings.psi_deg), eta=settings.eta, T_ref_K=T)
-        res = simulate_batch(packs, [params] * len(packs), [isothermal(T, 1e12)] * len(packs),
-                             stop=StopCondition(density=settings.stop_density), options=settings.options,
-                             progress=bool(log))
-        wall = time.time() - t0
-        for s, pk, r in zip(todo, packs, res):
-            mc = MasterCurve.from_observables(r.observables, dict(
-                sample=meta.get("sample"), seed=s, n_particles=pk.n, rho0=pk.relative_density, n_steps=r.n_steps,
-                wall_s_batch=wall, packing_s=t1 - t0, stop_density=settings.stop_density))
+                f"to density {settings.stop_density:g} at {settings.T_ref_K:g} K, "
+                f"{workers} at a time ({'worker processes' if workers > 1 else 'in this process'})")
+        curves = run_realisations(meta, todo, settings, workers, progress=bool(log))
+        for s, mc in zip(todo, curves):
             out[s] = mc
             if cache is not None:
                 cache.mkdir(parents=True, exist_ok=True)
@@ -226,9 +219,9 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
                 tmp.write_text(json.dumps(dict(mc.to_json(), key_material=settings.key_material(meta, s))))
                 os.replace(tmp, dest)
         if log:
-            log(f"simulated {len(todo)} realisation(s) of {meta.get('sample')!r} (N={packs[0].n}): "
-                f"steps {[r.n_steps for r in res]}, final density "
-                f"{[round(float(r.observables['relative_density'][-1]), 4) for r in res]}, {wall:.0f} s")
+            log(f"simulated {len(todo)} realisation(s) of {meta.get('sample')!r} (N={n}): "
+                f"steps {[mc.info['n_steps'] for mc in curves]}, final density "
+                f"{[round(float(mc.relative_density[-1]), 4) for mc in curves]}, {time.time() - t0:.0f} s")
     return [out[s] for s in seeds]
 
 

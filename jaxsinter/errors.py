@@ -12,6 +12,9 @@ class InputError(ValueError):
         self.reason = reason
         super().__init__(f"{field} = {value!r}: {reason}")
 
+    def __reduce__(self):  # picklable (raised in a worker process, re-raised by its parent)
+        return type(self), (self.field, self.value, self.reason)
+
 
 def check_keys(table, allowed, where: str, what: str = "key") -> None:
     """InputError ``{where}.{key}`` for the first key of ``table`` not in ``allowed`` (a misspelt key

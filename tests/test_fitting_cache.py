@@ -56,6 +56,8 @@ def test_sample_and_seed_change_the_key_and_cache_dir_does_not():
     sd = dict(META["size_distribution"], sigma=0.35)
     assert BASE.key(dict(META, size_distribution=sd), 1) != k
     assert dataclasses.replace(BASE, cache_dir="/elsewhere").key(META, 1) == k
+    # every realisation runs alone (tests/test_master_workers.py), so the process count is not a setting
+    assert dataclasses.replace(BASE, workers=3).key(META, 1) == k
 
 
 def test_hashed_sources_are_every_file_of_both_installed_packages():
