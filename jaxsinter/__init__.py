@@ -29,7 +29,8 @@ Layers (each imports only those below it; checked by import-linter, pyproject.to
   packing      packing generation and compaction
   run          host driver (``simulate``, ``simulate_batch``), run health
   core         contact law, rate problem, time step, parameters, schedules, packings, size distributions
-  errors       the exceptions every layer raises
+  errors       the exceptions every layer raises (beside it: jax_md_modules, which loads jax-md's
+               submodules without its package __init__)
 """
 # Double precision before any array exists, because the physics is wrong in float32:
 # Delta_b = Omega delta_b D_0b exp(-Q_b/R_g T) / (k_B T) passes through Omega delta_b D_0b = 6e-44
@@ -40,6 +41,10 @@ Layers (each imports only those below it; checked by import-linter, pyproject.to
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+from . import jax_md_modules as _jax_md_modules  # noqa: E402
+
+_jax_md_modules.install()  # before any submodule imports jax-md: its parts load one by one
 
 from .run.control import CellControl, RunResult, StopCondition  # noqa: E402
 from .run.simulate import simulate, simulate_batch  # noqa: E402
