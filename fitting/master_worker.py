@@ -22,10 +22,11 @@ import tempfile
 import time
 
 
-def run_realisation(meta: dict, seed: int, settings, report=None):
+def run_realisation(meta: dict, seed: int, settings, report=None, packing_progress: bool = False):
     """One realisation alone (its own neighbour geometry): the fitter's packing of ``meta`` with
     ``seed`` and the isothermal run at ``settings.T_ref_K`` to ``settings.stop_density``, as a
-    MasterCurve. ``report(fraction)``: called after the packing and after each chunk (0..1)."""
+    MasterCurve. ``report(fraction)``: called after the packing and after each chunk (0..1);
+    ``packing_progress``: the packer's own bar (in the calling process only)."""
     import numpy as np
 
     from jaxsinter.core.params import make_params
@@ -37,7 +38,7 @@ def run_realisation(meta: dict, seed: int, settings, report=None):
     from .production import packing_for_sample, resolve_n_particles
 
     t0 = time.time()
-    pk = packing_for_sample(meta, seed, resolve_n_particles(settings.n_particles, meta))
+    pk = packing_for_sample(meta, seed, resolve_n_particles(settings.n_particles, meta), progress=packing_progress)
     t1 = time.time()
     on_chunk = None
     if report is not None:
@@ -73,8 +74,13 @@ def run_realisations(meta: dict, seeds, settings, workers: int, progress: bool =
     bar = _Bar(seeds) if progress else None
     try:
         if workers <= 1 or len(seeds) == 1 or os.name == "nt":  # (selectors cannot wait on pipes on Windows)
-            return [run_realisation(meta, s, settings, (lambda f, s=s: bar.update(s, f)) if bar else None)
-                    for s in seeds]
+            curves = []
+            for s in seeds:
+                if bar is not None:
+                    bar.started(s)
+                curves.append(run_realisation(meta, s, settings, (lambda f, s=s: bar.update(s, f)) if bar else None,
+                                              packing_progress=bar is not None))
+            return curves
         return _in_processes(meta, seeds, settings, workers, bar)
     finally:
         if bar is not None:
@@ -82,18 +88,30 @@ def run_realisations(meta: dict, seeds, settings, workers: int, progress: bool =
 
 
 class _Bar:
-    """tqdm bar in percent of all realisations (each from its green density to the stop density)."""
+    """tqdm bar in percent of all realisations (each from its green density to the stop density),
+    with how many are being packed, sintered and done."""
 
     def __init__(self, seeds):
         from tqdm import tqdm
 
         self.done = dict.fromkeys(seeds, 0.0)
+        self.phase = dict.fromkeys(seeds, "waiting")
         self.bar = tqdm(total=100, unit="%", desc=f"master curves ({len(seeds)} realisations)")
+
+    def started(self, seed):
+        self.phase[seed] = "packing"
+        self._show()
 
     def update(self, seed, fraction):
         self.done[seed] = max(self.done[seed], float(fraction))
+        self.phase[seed] = "done" if self.done[seed] >= 1.0 else "sintering"
         now = int(100 * sum(self.done.values()) / len(self.done))
         self.bar.update(max(0, now - self.bar.n))
+        self._show()
+
+    def _show(self):
+        counts = {p: sum(v == p for v in self.phase.values()) for p in ("packing", "sintering", "done")}
+        self.bar.set_postfix(counts)
 
     def close(self):
         self.bar.close()
@@ -113,6 +131,8 @@ def _in_processes(meta, seeds, settings, workers, bar):
                         pickle.dump((meta, s, settings), f)
                     running[s] = (subprocess.Popen([sys.executable, "-m", "fitting.master_worker", src, dst],
                                                    stdout=subprocess.PIPE, text=True, env=env), dst)
+                    if bar is not None:
+                        bar.started(s)
                 _collect(running, out, bar)
         finally:
             for proc, _ in running.values():  # a worker failed (its error is being raised): stop the others
@@ -144,6 +164,8 @@ def _collect(running, out, bar):
                 if status == "error":
                     raise value
                 out[s] = value
+                if bar is not None:
+                    bar.update(s, 1.0)
                 return
     finally:
         sel.close()

@@ -15,9 +15,13 @@ META = dict(sample="w", size_distribution=dict(kind="lognormal", quantity="diame
 SETTINGS = prod.EngineSettings(n_particles=60, stop_density=0.645, options=prod.StepOptions(max_delta_fraction=0.1))
 
 
-def test_worker_processes_give_the_curve_of_a_seed_run_alone_in_this_process():
+def test_worker_processes_give_the_curve_of_a_seed_run_alone_in_this_process(capsys):
     alone = prod.simulate_master_curves(META, [3], dataclasses.replace(SETTINGS, workers=1), log=None)[0]
-    pooled = prod.simulate_master_curves(META, [4, 3], dataclasses.replace(SETTINGS, workers=2), log=None)
+    lines = []
+    pooled = prod.simulate_master_curves(META, [4, 3], dataclasses.replace(SETTINGS, workers=2), log=lines.append)
+    assert "2 at a time (worker processes)" in lines[0]
+    bar = capsys.readouterr().err  # the progress bar over both realisations ends complete
+    assert "master curves (2 realisations)" in bar and "100%" in bar and "done=2" in bar, bar[-400:]
     assert [m.info["seed"] for m in pooled] == [4, 3]
     assert alone.info["n_steps"] == pooled[1].info["n_steps"]
     # same program, same inputs, another process: bitwise (XLA's CPU code is deterministic)
