@@ -197,7 +197,7 @@ def bundled_calibration_cost() -> dict:
     jax.config.update("jax_enable_x64", True)
     from . import calibrate as cal
     from .cli import DATA
-    from .master_worker import default_workers
+    from .master_worker import worker_count
 
     cfg = cal.load_config(DATA / "calibrate.toml")
     with tempfile.TemporaryDirectory() as cache:
@@ -209,7 +209,7 @@ def bundled_calibration_cost() -> dict:
     simulate = float(res.timings["simulate_s"])
     return dict(n_particles=int(infos[0]["n_particles"]), seeds=[int(i["seed"]) for i in infos],
                 steps=[int(i["n_steps"]) for i in infos], stop_density=float(infos[0]["stop_density"]),
-                workers=cal.engine_settings(cfg).workers or default_workers(len(infos)),
+                workers=worker_count(cal.engine_settings(cfg).workers, len(infos)),
                 wall_s=wall, simulate_s=simulate, fit_s=wall - simulate,
                 packing_s_per_seed=[float(i["packing_s"]) for i in infos],
                 engine_s_per_seed=[float(i["wall_s"] - i["packing_s"]) for i in infos],

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import os
 import pickle
+import selectors
 import subprocess
 import sys
 import tempfile
@@ -57,13 +58,15 @@ def run_realisation(meta: dict, seed: int, settings, report=None, packing_progre
         wall_s=time.time() - t0, packing_s=t1 - t0, stop_density=settings.stop_density))
 
 
-def default_workers(n_runs: int) -> int:
-    """One worker per CPU core available to this process, at most one per run."""
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on Linux
-        cores = os.cpu_count() or 1
-    return max(1, min(n_runs, cores))
+def worker_count(requested: int, n_runs: int) -> int:
+    """Processes for ``n_runs`` realisations: ``requested`` (``[simulation] workers``), where 0
+    means one per CPU core available to this process; never more than one per run."""
+    if requested <= 0:
+        try:
+            requested = len(os.sched_getaffinity(0))
+        except AttributeError:  # not on Linux
+            requested = os.cpu_count() or 1
+    return max(1, min(n_runs, requested))
 
 
 def run_realisations(meta: dict, seeds, settings, workers: int, progress: bool = False) -> list:
@@ -143,8 +146,6 @@ def _in_processes(meta, seeds, settings, workers, bar):
 
 def _collect(running, out, bar):
     """Wait for the next worker to finish, forwarding progress lines; keep its curve or raise its error."""
-    import selectors
-
     sel = selectors.DefaultSelector()
     for s, (proc, _) in running.items():
         sel.register(proc.stdout, selectors.EVENT_READ, s)

@@ -199,11 +199,11 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
         else:
             todo.append(s)
     if todo:
-        from .master_worker import default_workers, run_realisations
+        from .master_worker import run_realisations, worker_count
 
         t0 = time.time()
         n = resolve_n_particles(settings.n_particles, meta)
-        workers = min(len(todo), settings.workers) if settings.workers > 0 else default_workers(len(todo))
+        workers = worker_count(settings.workers, len(todo))
         if log:
             log(f"simulating {len(todo)} realisation(s) of {meta.get('sample')!r} (N={n}, seeds {todo}) "
                 f"to density {settings.stop_density:g} at {settings.T_ref_K:g} K, "

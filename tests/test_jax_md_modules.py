@@ -12,12 +12,7 @@ heavy = [k for k in ("jax_md.rigid_body", "jax_md.nn", "jax_md.energy", "e3nn_ja
 import jax_md
 from jax_md import energy
 assert jax_md.energy is energy and callable(jax_md.energy.soft_sphere_pair)
-try:
-    jax_md.no_such_part
-except AttributeError:
-    pass
-else:
-    raise SystemExit("jax_md.no_such_part did not raise AttributeError")
+assert not hasattr(jax_md, "no_such_part")  # an unknown name is an AttributeError, not an ImportError
 print(heavy, loaded)
 """
 

@@ -40,6 +40,9 @@ def test_an_error_in_a_worker_is_raised_with_its_type_field_and_value():
 
 def test_workers_is_read_from_the_config_and_checked():
     from fitting.calibrate import engine_settings
+    from fitting.master_worker import worker_count
+
+    assert worker_count(3, 2) == 2 and worker_count(1, 5) == 1 and 1 <= worker_count(0, 8) <= 8
 
     assert engine_settings({"simulation": {"workers": 3}}).workers == 3
     assert engine_settings({}).workers == 0
