@@ -57,6 +57,40 @@ def test_cell_rows_hold_to_round_off_at_the_default_tolerance(cu400, free_mask, 
     assert cell_residual(full) > 1e-5, cell_residual(full)
 
 
+@pytest.mark.parametrize("free_mask,bending", [((1.0,) * 6, True), ((0, 0, 1, 1, 1, 0), False)],
+                         ids=["free-moments", "constrained-layer-pm"])
+def test_eliminated_operator_is_the_schur_complement_of_the_full_one(cu400, free_mask, bending):
+    """The product CG runs (particles only, cell coupling applied in particle space) against the
+    Schur complement built from the full operator: S X = K_pp X - K_pc E^-1 K_cp X, with K_pp X and
+    K_cp X the particle and cell rows of K (X, 0) and K_pc e the particle rows of K (0, e)."""
+    c, N, L, eps, fm, b = _system(cu400, free_mask, bending)
+    K = rp.make_matvec(c, N, L, eps, fm, True)
+    op = rp.make_particle_operator(c, N, L, eps, fm, True)
+    E = rp.cell_block(c, L, eps[1], fm)
+    X = jnp.asarray(np.random.default_rng(0).normal(size=(6, N)))
+    zero_p, zero_e = jnp.zeros((3, N)), jnp.zeros(6)
+    k = K(rp.Unknowns(X[:3], X[3:], zero_e))
+    e = jnp.linalg.solve(E, k.e * fm) * fm
+    back = K(rp.Unknowns(zero_p, zero_p, e))
+    ref = jnp.concatenate([k.w - back.w, k.spin - back.spin])
+    got = op.apply(X)
+    assert float(jnp.abs(got - ref).max()) < 1e-12 * float(jnp.abs(ref).max())
+    # and the cell rate recovered from X is the exact one of the cell rows: e = E^-1 (b_e - K_cp X)
+    rec = op.recover(X, b)
+    assert np.allclose(np.asarray(rec.e), np.asarray(jnp.linalg.solve(E, (b.e - k.e) * fm + (1 - fm) * b.e)),
+                       rtol=1e-10, atol=1e-14 * float(jnp.abs(rec.e).max()))
+
+
+def test_prescribed_rows_are_the_full_product_of_a_strain_rate(cu400):
+    """K u for u = (0, 0, e) without the gathers equals the full product, with neck moments."""
+    c, N, L, eps, fm, b = _system(cu400, (1.0,) * 6, True)
+    e = jnp.asarray(np.random.default_rng(1).normal(size=6)) * 1e-3
+    ref = rp.make_matvec(c, N, L, eps, fm, True)(rp.Unknowns(jnp.zeros((3, N)), jnp.zeros((3, N)), e))
+    got = rp.prescribed_rows(e, c, N, L, eps[1], True)
+    for a, r in zip(got, ref):
+        assert float(jnp.abs(a - r).max()) <= 1e-13 * float(jnp.abs(r).max())
+
+
 @pytest.mark.slow
 def test_eliminated_and_full_solves_agree_when_converged(cu400):
     """An independent check of the elimination: converged, it and CG on the full K (cell
@@ -100,3 +134,29 @@ def test_block_jacobi_preconditioner_is_symmetric_positive_definite(cu400, bendi
     # condition number <= ~1e7 per 3x3 part, so they stay far from round-off (0)
     w = np.linalg.eigvalsh(0.5 * (dense + dense.T))
     assert w.min() > 0, w.min() / w.max()
+
+
+@pytest.mark.parametrize("bending", [True, False], ids=["moments", "pm"])
+def test_products_through_the_ends_table_equal_the_scatter(cu400, bending):
+    """The CG product that sums pair forces by the ends table (neighbour lists of the driver) is the
+    one that scatter-adds them, to round-off, on a padded list (padding slots included)."""
+    from jaxsinter.run.neighbours import pair_ends
+
+    c, N, L, eps, fm, b = _system(cu400, (1.0,) * 6, bending)
+    P = c.i.shape[0]
+    idx = np.stack([np.asarray(c.i), np.asarray(c.j)])
+    padded = np.concatenate([idx, np.full((2, P // 3), N)], axis=1)  # a third more slots, as padding
+    c_pad = rp.build_contacts(*_padded_inputs(cu400, padded), bending)
+    ends = jnp.asarray(pair_ends(padded[None], N)[0])
+    X = jnp.asarray(np.random.default_rng(2).normal(size=(6, N)))
+    ref = rp.make_particle_operator(c, N, L, eps, fm, True).apply(X)
+    got = rp.make_particle_operator(c_pad, N, L, rp.regularisation(c_pad, N, 1e-9), fm, True, ends).apply(X)
+    assert float(jnp.abs(got - ref).max()) < 1e-12 * float(jnp.abs(ref).max())
+
+
+def _padded_inputs(pk, idx):
+    pr = P.params_from_materials([P.COPPER], T_ref_K=1373.15, eta=0.01)
+    pp = pr.pair
+    coeff = lambda mi, mj: (pp.gamma_s[mi, mj], pp.psi[mi, mj], pp.eta[mi, mj], jnp.ones_like(pp.eta[mi, mj]))  # noqa: E731
+    return (jnp.asarray(pk.fractional_positions()), jnp.asarray(pk.cell_m), jnp.asarray(pk.radii_m),
+            jnp.asarray(idx.astype(np.int32)), jnp.asarray(pk.materials), coeff)

@@ -41,3 +41,40 @@ def test_near_pairs_are_exactly_the_pairs_within_a_skin_of_contact(shear):
     # the cut is worth making: far fewer than the listed pairs, and every contact among them
     assert near.shape[1] < 0.6 * listed.shape[1], (near.shape, listed.shape)
     assert _brute_force(s, H, radii, 0.0) <= _keys(near, N)
+
+
+def test_pair_capacity_is_a_rung_of_one_ladder():
+    """Padded lengths: never below the request, at most one rung (2^(1/4), 19 %) above it past the
+    smallest rung, and always a rung of 64 * 2^(k/4) rounded up to a multiple of 8 (so regrowth
+    lands on the ladder too)."""
+    from jaxsinter.run.neighbours import pair_capacity
+
+    rungs = {int(np.ceil(64 * 2 ** (k / 4) / 8) * 8) for k in range(80)}
+    for n in range(1, 20000, 37):
+        c = pair_capacity(n)
+        assert c >= n and c in rungs
+        assert c <= max(64, 2 ** 0.25 * n + 8), (n, c)
+    assert pair_capacity(401) == pair_capacity(427)  # two seeds of the thin MLCC film (402, 426 slots)
+
+
+def test_seeds_of_one_powder_share_one_compiled_chunk():
+    """Two packings of one powder and N (seeds 22 and 23: 372 and 377 pair slots, different pair
+    counts) run on one compiled chunk: their padded pair lists fall on one rung (432). Seeds whose
+    counts straddle a rung still compile twice (seed 21 of this powder: 359 slots, rung 368)."""
+    from jaxsinter.core import params as P
+    from jaxsinter.core.engine import StepOptions
+    from jaxsinter.core.schedule import isothermal
+    from jaxsinter.core.size_distribution import SizeDistribution
+    from jaxsinter.packing.generate import generate_packing
+    from jaxsinter.run.control import CellControl, StopCondition
+    from jaxsinter.run.simulate import _compiled_chunks, simulate
+
+    dist = SizeDistribution.lognormal(35.0, 0.35, truncate_um=(15.0, 63.0))
+    pr = P.params_from_materials([P.COPPER], T_ref_K=1323.0, eta=0.01)
+    opts = StepOptions(chunk_steps=3)
+    chunk = _compiled_chunks(opts)[0]
+    before = chunk._cache_size()
+    for seed in (22, 23):
+        pk = generate_packing(dist, n=60, relative_density=0.62, seed=seed)
+        simulate(pk, pr, isothermal(1323.0, 1e9), CellControl.free(), StopCondition(max_steps=3), opts)
+    assert chunk._cache_size() == before + 1

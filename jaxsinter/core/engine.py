@@ -181,9 +181,12 @@ def skin_exhausted(s, H, s_ref, H_ref, r_contact, skin):
 
 
 def make_step(opts: StepOptions):
-    """Build the pure step function ``step((state, aux), params, data, idx) -> ((state, aux), record)``."""
+    """Build the pure step function ``step(state, aux, params, data, idx) -> (state, aux, record)``; idx: the
+    (2,P) pair list, or a :class:`rate_problem.PairList` that also carries its ends table (faster CG products)."""
 
     def step(state: State, aux: Aux, params: SinterParams, data: RunData, idx):
+        pairs = idx if isinstance(idx, rp.PairList) else rp.PairList(idx)
+        idx = pairs.idx
         N = state.s.shape[0]
         dtype = state.s.dtype
         T, slope, t_next = schedule_segment(state.t, data.sched_t, data.sched_T)
@@ -229,7 +232,6 @@ def make_step(opts: StepOptions):
 
         n_active = jnp.sum(c.active)
         eps = rp.regularisation(c, N, opts.regularisation)
-        ones = jnp.ones(6, dtype)
         sigma_ext = data.sigma_ext
         if data.gas_closure_pressure is not None:  # closed-pore gas: a tension on the free diagonal
             sigma_ext = sigma_ext + gas.gas_stress_voigt(rho, data.gas_closure_density, data.gas_closure_pressure,
@@ -238,12 +240,10 @@ def make_step(opts: StepOptions):
         # prescribed strain-rate components, per unit Theta
         rate_now = jax.vmap(lambda col: jnp.interp(state.t, data.strain_rate_t, col), in_axes=1)(data.strain_rate)
         e_fixed = rate_now * (1.0 - data.free_mask) * L_ref / D_ref
-        u_fixed = rp.Unknowns(jnp.zeros((3, N), dtype), jnp.zeros((3, N if opts.rotations else 0), dtype), e_fixed)
-        full = rp.make_matvec(c, N, L_ref, eps, ones, opts.rotations)
-        k_fixed = full(u_fixed)
+        k_fixed = rp.prescribed_rows(e_fixed, c, N, L_ref, eps[1], opts.rotations)
         b = rp.Unknowns(b.w - k_fixed.w, b.spin - k_fixed.spin, (b.e - k_fixed.e) * data.free_mask)
         u_free, info = rp.solve_rates(c, b, aux.u, N, L_ref, eps, data.free_mask, opts.rotations,
-                                      opts.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations)
+                                      opts.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations, pairs.ends)
         u = rp.Unknowns(u_free.w, u_free.spin, u_free.e * data.free_mask + e_fixed)
 
         # step length from geometry, in Theta

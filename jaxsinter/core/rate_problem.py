@@ -89,6 +89,19 @@ class Contacts(NamedTuple):
         return self.c_r is not None
 
 
+class PairList(NamedTuple):
+    """A neighbour list as the step uses it: idx (2,P) int32 pairs (padding = N), and ends (K,N)
+    int32 or None: ends[k, n] is the slot of particle n's k-th pair end in the (2P,) array
+    [j ends; i ends] (padding 2P, a zero slot), built on the host (``jaxsinter.run.neighbours.pair_ends``).
+    With ``ends`` each CG product sums its per-pair forces onto the particles by K gathers of N
+    slots instead of a scatter-add of 2P values (XLA's CPU scatter runs serially): measured on the
+    tiled dp3D packing (K = 12, 20 warm steps, best of 4, in one process), a step cost 0.86-0.88x
+    of the scatter's at N = 3 200, 0.82-0.92x at N = 25 600, 0.84-0.90x with rotations."""
+
+    idx: jnp.ndarray
+    ends: jnp.ndarray | None = None
+
+
 class SolveInfo(NamedTuple):
     iterations: jnp.ndarray
     residual: jnp.ndarray
@@ -212,6 +225,15 @@ def make_matvec(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations:
         return Unknowns(k.w + eps * uf.w, spin, (k.e + eps_cell * uf.e) * free_mask + u.e * (1.0 - free_mask))
 
     return matvec
+
+
+def prescribed_rows(e_fixed, c: Contacts, n_particles: int, L_ref, eps_cell, rotations: bool) -> Unknowns:
+    """K u of a cell strain rate alone (u = (0, 0, e_fixed), every component free): the forces of the
+    affine velocities D l_c through the damping, and the cell drag; what :func:`make_matvec` gives
+    for it (no particle velocity, so no spin drag and no neck moment), without its gathers."""
+    f = apply_damping(cell_velocity(e_fixed, c, L_ref), c)
+    k = contact_velocity_transpose(f, c, n_particles, L_ref, rotations)
+    return k._replace(e=k.e + eps_cell * e_fixed)
 
 
 def _inv3(A):
@@ -418,7 +440,8 @@ class ParticleOperator(NamedTuple):
     norm_sq: object
 
 
-def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool) -> ParticleOperator:
+def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool,
+                           ends=None) -> ParticleOperator:
     """Exact elimination of the 6 cell unknowns (their Schur complement on the particles), as CG uses it.
 
     With K = [[A, C], [C^T, E]] (particles, cell), the cell rows give e = E^-1 (b_e - C^T u_p)
@@ -431,8 +454,9 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
     the valid pairs (no ``where`` inside the iterations), the inverse cell block, the particle
     blocks of the preconditioner. One product is then one gather of w (and one of the spins) at
     the 2P pair ends, the contact velocities, damping and neck moments, the cell correction, and
-    one scatter of the forces on w (and one of the moments on the spins); CG iterates on one
-    (d,N) array instead of a pytree of three.
+    one sum of the forces on w (and of the moments on the spins) onto the particles (through the
+    ``ends`` table of :class:`PairList` when given, else a scatter-add); CG iterates on one (d,N)
+    array instead of a pytree of three.
     """
     eps_p, eps_cell = eps
     N, P = n_particles, c.i.shape[0]
@@ -460,9 +484,19 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
     def strain_velocity(e):  # G e (3,P)
         return sym_from_voigt(e) @ l
 
+    def to_particles(vals):
+        """(3,N) sums of per-end values vals (3, 2P) onto their particles ([j ends; i ends])."""
+        if ends is None:
+            return jnp.zeros((3, N), vals.dtype).at[:, ij].add(vals)
+        padded = jnp.concatenate([vals, jnp.zeros((3, 1), vals.dtype)], axis=1)
+        out = padded[:, ends[0]]
+        for k in range(1, ends.shape[0]):  # one (3,N) gather per row of the table, each fused with its sum
+            out = out + padded[:, ends[k]]
+        return out
+
     def scatter(f, X_ends=None):
         """(d,N) particle rows of per-contact forces f (3,P) (+ the neck moments of X_ends)."""
-        rows_w = jnp.zeros((3, N), f.dtype).at[:, ij].add(jnp.concatenate([f, -f], axis=1))
+        rows_w = to_particles(jnp.concatenate([f, -f], axis=1))
         if not rotations:
             return rows_w
         t = -jnp.cross(n, f, axis=0)
@@ -472,7 +506,7 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
             om = sj * rj - si * ri
             m = cr * om + (dcw * dot3(om, n)) * n
             tj, ti = t + m * rj, t - m * ri
-        rows_s = jnp.zeros((3, N), f.dtype).at[:, ij].add(jnp.concatenate([tj, ti], axis=1))
+        rows_s = to_particles(jnp.concatenate([tj, ti], axis=1))
         return jnp.concatenate([rows_w, rows_s])
 
     def velocity(X):
@@ -488,10 +522,12 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
         return g, None
 
     def apply(X):
-        g, ends = velocity(X)
+        # the cell correction on the pair forces, before their one sum onto the particles (measured
+        # faster at N = 25 600 than applying a (6, d, N) particle-space coupling twice per product)
+        g, ends_X = velocity(X)
         f = damp(g)
         de = E_free @ cell_of(f)
-        return scatter(f - damp(strain_velocity(de)), ends) + eps_p * X
+        return scatter(f - damp(strain_velocity(de)), ends_X) + eps_p * X
 
     def precond(R):
         return _apply_blocks(Binv, R)
@@ -500,8 +536,7 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
         return jnp.concatenate([b.w, b.spin]) if rotations else b.w
 
     def reduce_rhs(b: Unknowns):
-        e0 = E_free @ b.e
-        return flat(b) - scatter(damp(strain_velocity(e0)))
+        return flat(b) - scatter(damp(strain_velocity(E_free @ b.e)))
 
     def recover(X, b: Unknowns) -> Unknowns:
         g, _ = velocity(X)
@@ -516,7 +551,7 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
 
 
 def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref, eps, free_mask,
-                rotations: bool, tol, maxiter: int, fixed_iterations: int = 0):
+                rotations: bool, tol, maxiter: int, fixed_iterations: int = 0, ends=None):
     """Solve K u = b for the rates (differentiable through ``lax.custom_linear_solve``).
 
     The cell unknowns are eliminated exactly (:func:`make_particle_operator`); CG runs on the
@@ -524,7 +559,7 @@ def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref,
     is symmetric, so reverse mode transposes the solve by solving again.
     """
     matvec = make_matvec(c, n_particles, L_ref, eps, free_mask, rotations)
-    op = make_particle_operator(c, n_particles, L_ref, eps, free_mask, rotations)
+    op = make_particle_operator(c, n_particles, L_ref, eps, free_mask, rotations, ends)
     x0 = jax.tree_util.tree_map(lax.stop_gradient, x0)
     X0 = jnp.concatenate([x0.w, x0.spin]) if rotations else x0.w
 

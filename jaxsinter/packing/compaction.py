@@ -51,6 +51,7 @@ from jax_md import minimize, space
 from scipy.spatial import cKDTree
 
 from ..errors import InputError
+from ..core.padding import capacity_class
 
 CAPTURE_GAP_FRACTION = 0.02  # range of the cohesive well beyond contact / smaller radius
 SKIN = 0.3  # Verlet skin of the pruned list the forces use, in mean radii
@@ -60,13 +61,6 @@ FTOL_FINAL = 1e-4
 STEPS_STAGE = 1500
 STEPS_FINAL = 20000
 _SIZE_CLASS_RATIO = 1.5  # radii within one KD-tree size class differ by at most this factor
-_MIN_CAPACITY = 1024
-
-
-def capacity_class(n_pairs: int) -> int:
-    """Padded pair-list length for ``n_pairs`` pairs: the next rung of 1024 * 2^(k/4)."""
-    k = max(0, math.ceil(4.0 * math.log2(max(n_pairs, 1) / _MIN_CAPACITY) - 1e-9))
-    return int(math.ceil(_MIN_CAPACITY * 2.0 ** (k / 4.0) / 64.0) * 64)
 
 
 def _size_classes(r):

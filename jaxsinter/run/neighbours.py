@@ -13,6 +13,7 @@ import numpy as np
 from jax_md import partition
 
 from ..core.engine import State
+from ..core.padding import capacity_class
 from ..core.particles import Packing, pair_overlaps
 from ..core.periodic import fractional_displacement
 from ..errors import NeighborListError
@@ -109,6 +110,37 @@ def near_pairs(idx, s, H, radii, skin) -> np.ndarray:
     return pairs[:, d < radii[pairs[0]] + radii[pairs[1]] + skin]
 
 
+def pair_capacity(n_slots: int) -> int:
+    """Padded length of a batch's pair lists for at least ``n_slots`` slots: a rung of the ladder of
+    :func:`jaxsinter.core.padding.capacity_class` (from 64), so that runs of one particle count
+    whose pair counts differ by a few percent (seeds of one powder) share one compiled chunk."""
+    return capacity_class(n_slots, smallest=64, multiple=8)
+
+
+def pair_ends(idx, N: int, min_width: int = 0) -> np.ndarray:
+    """(B, K, N) ends tables of a batch of padded pair lists idx (B, 2, P)
+    (:class:`jaxsinter.core.rate_problem.PairList`): column n lists the slots of particle n's pair
+    ends in [j ends; i ends] (2P), padded with 2P. K is the largest count of the batch plus 2
+    (room for the pairs that later lists gain as the packing densifies), rounded up to a multiple
+    of 4, and at least ``min_width``, so that a batch's tables never narrow: each new K recompiles
+    the chunk."""
+    idx = np.asarray(idx)
+    B, _, P = idx.shape
+    valid = idx[:, 0] < N
+    owner = np.where(np.concatenate([valid, valid], axis=1), np.concatenate([idx[:, 1], idx[:, 0]], axis=1), N)  # (B, 2P)
+    counts = np.stack([np.bincount(o, minlength=N + 1)[:N] for o in owner])
+    K = max(int(min_width), 4 * int(np.ceil((int(counts.max()) + 2) / 4)))
+    out = np.full((B, K, N), 2 * P, np.int32)
+    for b in range(B):
+        order = np.argsort(owner[b], kind="stable")
+        who = owner[b][order]
+        keep = who < N
+        starts = np.concatenate([[0], np.cumsum(counts[b])[:-1]])
+        rank = np.arange(order.size)[keep] - starts[who[keep]]
+        out[b, rank, who[keep]] = order[keep]
+    return out
+
+
 def listed_pairs(idx, N: int) -> np.ndarray:
     """(2, M) the pairs of a padded (2, P) pair list (padding = N dropped)."""
     idx = np.asarray(idx)
@@ -165,7 +197,7 @@ def ever_keys_of(b, idx_b, aux_b):
 class ContactMemory:
     """Which pairs of each variant were ever in contact (keys i * N + j), carried from one padded
     pair list to the next, so that a pair that opened is not treated as a fresh one when its list
-    is rebuilt; ``capacity`` is the common padded length of the lists, grown by ``growth`` when a
+    is rebuilt; ``capacity`` is the common padded length of the lists (a rung of :func:`pair_capacity`), grown by ``growth`` when a
     list needs more (each growth recompiles the chunk)."""
 
     def __init__(self, n_particles: int, capacity: int, initial_keys, growth: float = 1.5):
@@ -176,7 +208,7 @@ class ContactMemory:
         """True if ``n_pairs`` fit the capacity; otherwise the capacity grows to fit them."""
         if n_pairs <= self.capacity:
             return True
-        self.capacity = int(np.ceil(self.growth * n_pairs))
+        self.capacity = pair_capacity(int(np.ceil(self.growth * n_pairs)))
         return False
 
     def fresh(self, b, pairs, old_idx=None, old_ever=None):

@@ -24,6 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..core import engine
+from ..core import rate_problem as rp
 from ..core.engine import Aux, RunData, State, StepOptions
 from ..core.params import SinterParams
 from ..core.particles import Packing
@@ -32,7 +33,8 @@ from ..core.schedule import Schedule
 from ..errors import InputError
 from .control import OBSERVABLE_UNITS, CellControl, RunResult, StopCondition  # noqa: F401 (re-exported)
 from .health import StallCheck
-from .neighbours import DISPLACEMENT, ContactMemory, NeighbourGeometry, Neighbours, listed_pairs
+from .neighbours import (DISPLACEMENT, ContactMemory, NeighbourGeometry, Neighbours, listed_pairs, pair_capacity,
+                         pair_ends)
 from .record import Recorder
 
 __all__ = ["simulate", "simulate_batch", "batch_is_sharded", "CellControl", "StopCondition", "RunResult",
@@ -92,7 +94,7 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
               else _initial_state(p, dtype) for b, p in enumerate(packings)]
     lists = [nbr.allocate(st.s, st.H, p.radii_m) for st, p in zip(states, packings)]
     near = [nbr.near_pairs(nb, st.s, st.H, p.radii_m) for nb, st, p in zip(lists, states, packings)]
-    capacity = max([int(np.ceil(capacity_multiplier * pr.shape[1])) for pr in near] + [int(geo.min_capacity)])
+    capacity = pair_capacity(max([int(np.ceil(capacity_multiplier * pr.shape[1])) for pr in near] + [int(geo.min_capacity)]))
     memory = ContactMemory(packings[0].n, capacity, initial_ever_keys or [None] * B, capacity_multiplier)
     data = _run_data(packings, schedules, cells, stops, geo, dtype)
     batch = _initial_batch(states, lists, near, params, data, tangents, memory, options, dtype, shard)
@@ -224,6 +226,13 @@ class _Batch:
     shard: bool
     tan: Any = None
     tan_params: Any = None
+    ends: Any = None  # (B, K, N) ends tables of idx (neighbours.pair_ends)
+
+    def set_pairs(self, idx_np: np.ndarray):
+        """The padded pair lists (B, 2, P) on the device(s), with their ends tables."""
+        width = 0 if self.ends is None else self.ends.shape[1]
+        self.idx = self.put(jnp.asarray(idx_np))
+        self.ends = self.put(jnp.asarray(pair_ends(idx_np, self.state.s.shape[1], width)))
 
     def put(self, tree):
         return _batch_sharder(self.active.size)(tree) if self.shard else tree
@@ -231,13 +240,16 @@ class _Batch:
     def variant_state(self, k) -> State:
         return jax.tree_util.tree_map(lambda x: x[k], self.state)
 
+    def pairs(self) -> rp.PairList:
+        return rp.PairList(self.idx, self.ends)
+
     def run_chunk(self, chunk_b, chunk_jvp_b):
         """Advance every variant by one compiled chunk; returns (records, tangent records or None)."""
         if self.tan is None:
-            self.state, self.aux, rec = chunk_b(self.state, self.aux, self.params, self.data, self.idx)
+            self.state, self.aux, rec = chunk_b(self.state, self.aux, self.params, self.data, self.pairs())
             return rec, None
         (self.state, rec), (self.tan, rec_t), self.aux = chunk_jvp_b(
-            self.state, self.aux, self.params, self.data, self.idx, self.tan, self.tan_params)
+            self.state, self.aux, self.params, self.data, self.pairs(), self.tan, self.tan_params)
         return rec, rec_t
 
     def take(self, keep: np.ndarray) -> "_Batch":
@@ -245,7 +257,7 @@ class _Batch:
         sel = jnp.asarray(keep)
         out = dataclasses.replace(self, active=self.active[keep], lists=[self.lists[k] for k in keep])
         take = lambda tree: None if tree is None else out.put(jax.tree_util.tree_map(lambda x: x[sel], tree))  # noqa: E731
-        for name in ("state", "aux", "params", "data", "idx", "tan", "tan_params"):
+        for name in ("state", "aux", "params", "data", "idx", "ends", "tan", "tan_params"):
             setattr(out, name, take(getattr(self, name)))
         return out
 
@@ -262,9 +274,10 @@ def _initial_batch(states, lists, near, params, data, tangents, memory: ContactM
     data_b = _stack(data)._replace(opened_outside=jnp.asarray([f[2] for f in fresh], jnp.int32))
     as_dtype = lambda tree: jax.tree_util.tree_map(lambda x: jnp.asarray(x, dtype), tree)  # noqa: E731
     batch = _Batch(_stack(states), aux, _stack([as_dtype(p) for p in params]), data_b,
-                   jnp.asarray(np.stack([f[0] for f in fresh])), np.arange(B), list(lists), shard)
-    for name in ("state", "aux", "params", "data", "idx"):
+                   None, np.arange(B), list(lists), shard)
+    for name in ("state", "aux", "params", "data"):
         setattr(batch, name, batch.put(getattr(batch, name)))
+    batch.set_pairs(np.stack([f[0] for f in fresh]))
     if tangents is not None:
         tan_params = _stack([as_dtype(t) for t in tangents])
         n_dir = jax.tree_util.tree_leaves(tan_params)[0].shape[1]
@@ -306,7 +319,7 @@ def _rebuild_neighbours(batch: _Batch, frozen, done, nbr: Neighbours, memory: Co
             i, e, o = idx_np[k], ever_np[k], int(opened[k])
         idx_list.append(i); ever_list.append(e); outside.append(o)
     batch.lists = new_lists
-    batch.idx = batch.put(jnp.asarray(np.stack(idx_list)))
+    batch.set_pairs(np.stack(idx_list))
     f = jnp.asarray(frozen)[:, None, None]
     aux = batch.aux._replace(ever=jnp.asarray(np.stack(ever_list)), s_ref=jnp.where(f, batch.state.s, batch.aux.s_ref),
                              H_ref=jnp.where(f, batch.state.H, batch.aux.H_ref), frozen=jnp.zeros_like(batch.aux.frozen))
