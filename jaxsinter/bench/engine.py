@@ -13,7 +13,11 @@
     (tests/test_size_ratio.py), with the former floor (``packing_floor=False``: each pair's
     floor on its own R*) and the default one (on the packing's volume-weighted R*);
 (f) the sub-micron alumina realisation of issue 16 (tests/data/alumina_lognormal_n120.h5) at
-    1773 K to density 0.95 at the default options.
+    1773 K to density 0.95 at the default options;
+(g) the sum of pair forces onto the particles in the CG product through the ends table of
+    :class:`rate_problem.PairList` against a scatter-add: one compiled chunk of 20 warm steps on the
+    tiled dp3D packing run with both forms of the same list, alternately, best of 4 (a ratio measured
+    in one process).
 """
 from __future__ import annotations
 
@@ -159,6 +163,48 @@ def copper_row(n: int = 120) -> dict:
             **_wall_run(pk, pr, isothermal(T, 1e12), StopCondition(density=0.95), StepOptions())}
 
 
+def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, repeats: int = 4) -> list:
+    """(g): per (tiling k, rotations), the wall of a warm chunk with the ends table over that with the scatter."""
+    from ..core import engine
+    from ..run.neighbours import NeighbourGeometry, pad_pairs, pair_capacity, pair_ends
+    from ..io.dp3d import read_coordinates
+
+    pr = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64),
+                                P.params_from_materials([P.COPPER], T_ref_K=T_1100C, eta=0.01))
+    rows = []
+    for k, rot in cases:
+        pk = tile(read_coordinates(DP3D), k)
+        N, geo = pk.n, NeighbourGeometry.of([pk])
+        nbr = Neighbours(DISPLACEMENT, pk.cell_m, geo.r_contact_m, geo.skin_m, 1.5, jnp.float64)
+        s0, H0 = jnp.asarray(pk.fractional_positions()), jnp.asarray(pk.cell_m)
+        near = nbr.near_pairs(nbr.allocate(s0, H0, pk.radii_m), s0, H0, pk.radii_m)
+        idx_np = pad_pairs(near, pair_capacity(int(np.ceil(1.5 * near.shape[1]))), N)
+        idx = jnp.asarray(idx_np)
+        forms = {"scatter": idx, "ends_table": rp.PairList(idx, jnp.asarray(pair_ends(idx_np[None], N)[0]))}
+        state = engine.State(s0, H0, jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(0.0))
+        data = engine.RunData(radii=jnp.asarray(pk.radii_m), materials=jnp.asarray(pk.materials),
+                              sched_t=jnp.asarray([0.0, 1e9]), sched_T=jnp.asarray([T_1100C, T_1100C]),
+                              t_end=jnp.asarray(1e9), rho_stop=jnp.asarray(2.0), free_mask=jnp.ones(6),
+                              sigma_ext=jnp.zeros(6), strain_rate=jnp.zeros((2, 6)), strain_rate_t=jnp.asarray([0.0, 1e9]),
+                              H0=H0, r_contact=jnp.asarray(geo.r_contact_m), skin=jnp.asarray(geo.skin_m),
+                              opened_outside=jnp.asarray(0, jnp.int32))
+        chunk = jax.jit(engine.make_chunk(StepOptions(rotations=rot, neck_bending=rot, chunk_steps=steps)))
+        state, aux, _ = chunk(state, engine.initial_aux(state, idx.shape[1], jnp.float64, rot), pr, data, idx)
+        best = {}
+        for name, pairs in forms.items():
+            jax.block_until_ready(chunk(state, aux, pr, data, pairs))
+        for _ in range(repeats):
+            for name, pairs in forms.items():
+                t = time.perf_counter()
+                out = jax.block_until_ready(chunk(state, aux, pr, data, pairs))
+                best[name] = min(best.get(name, np.inf), time.perf_counter() - t)
+        rows.append({"N": N, "rotations": rot, "ends_per_particle_K": int(forms["ends_table"].ends.shape[0]),
+                     "mean_cg_iterations": float(out[2]["cg_iterations"].mean()),
+                     **{f"{name}_ns_per_particle_step": w / (steps * N) * 1e9 for name, w in best.items()},
+                     "ends_table_over_scatter": best["ends_table"] / best["scatter"]})
+    return rows
+
+
 def run(quick: bool = False) -> dict:
     from ..io.dp3d import read_coordinates
 
@@ -204,5 +250,7 @@ def run(quick: bool = False) -> dict:
     if not quick:
         out["alumina_n120_to_0.95"] = alumina_row()
         out["copper_n120_to_0.95"] = copper_row()
+    out["pair_sum_ends_table_vs_scatter"] = pair_sum_rows(((2, False), (2, True)) if quick else
+                                                         ((2, False), (4, False), (2, True)))
     out["peak_rss_MB"] = peak_rss_mb()
     return out

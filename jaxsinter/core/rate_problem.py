@@ -94,9 +94,9 @@ class PairList(NamedTuple):
     int32 or None: ends[k, n] is the slot of particle n's k-th pair end in the (2P,) array
     [j ends; i ends] (padding 2P, a zero slot), built on the host (``jaxsinter.run.neighbours.pair_ends``).
     With ``ends`` each CG product sums its per-pair forces onto the particles by K gathers of N
-    slots instead of a scatter-add of 2P values (XLA's CPU scatter runs serially): measured on the
-    tiled dp3D packing (K = 12, 20 warm steps, best of 4, in one process), a step cost 0.86-0.88x
-    of the scatter's at N = 3 200, 0.82-0.92x at N = 25 600, 0.84-0.90x with rotations."""
+    slots instead of a scatter-add of 2P values (XLA's CPU scatter runs serially); on the tiled
+    dp3D packing (at most 12 ends per particle) a step cost 0.82-0.92x of the scatter's at
+    N = 3 200 and 25 600, with and without rotations (``python -m jaxsinter.bench engine``, row (g))."""
 
     idx: jnp.ndarray
     ends: jnp.ndarray | None = None
