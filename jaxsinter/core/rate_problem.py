@@ -96,7 +96,10 @@ class PairList(NamedTuple):
     With ``ends`` each CG product sums its per-pair forces onto the particles by K gathers of N
     slots instead of a scatter-add of 2P values (XLA's CPU scatter runs serially); on the tiled
     dp3D packing (at most 12 ends per particle) a step cost 0.82-0.92x of the scatter's at
-    N = 3 200 and 25 600, with and without rotations (``python -m jaxsinter.bench engine``, row (g))."""
+    N = 3 200 and 25 600, with and without rotations (``python -m jaxsinter.bench engine``, row (g)).
+    The K gathers are unrolled (as a loop, or as one (3,K,N) gather and a sum, they lost the gain),
+    which lengthens the chunk's compilation by about 2 s (measured at N = 100: XLA 6.7-7.2 s against
+    4.8-5.7 s): the driver builds the table only from ``ENDS_TABLE_MIN_PARTICLES`` particles on."""
 
     idx: jnp.ndarray
     ends: jnp.ndarray | None = None
@@ -490,7 +493,7 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
             return jnp.zeros((3, N), vals.dtype).at[:, ij].add(vals)
         padded = jnp.concatenate([vals, jnp.zeros((3, 1), vals.dtype)], axis=1)
         out = padded[:, ends[0]]
-        for k in range(1, ends.shape[0]):  # one (3,N) gather per row of the table, each fused with its sum
+        for k in range(1, ends.shape[0]):  # one (3,N) gather per row of the table, fused with the sum
             out = out + padded[:, ends[k]]
         return out
 

@@ -41,6 +41,12 @@ __all__ = ["simulate", "simulate_batch", "batch_is_sharded", "CellControl", "Sto
            "NeighbourGeometry", "OBSERVABLE_UNITS"]
 
 
+# Particles from which the CG products sum pair forces through an ends table (rate_problem.PairList):
+# the table saves 8-18 % of a step and costs about 2 s more compilation per chunk, so it pays once
+# a run's saved time exceeds that: at N = 1 000 after about 2 500 steps (a step there ~7 ms)
+ENDS_TABLE_MIN_PARTICLES = 1000
+
+
 def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], schedules: Sequence[Schedule],
                    cell: CellControl | Sequence[CellControl] = CellControl(),
                    stop: StopCondition | Sequence[StopCondition] = StopCondition(),
@@ -229,10 +235,13 @@ class _Batch:
     ends: Any = None  # (B, K, N) ends tables of idx (neighbours.pair_ends)
 
     def set_pairs(self, idx_np: np.ndarray):
-        """The padded pair lists (B, 2, P) on the device(s), with their ends tables."""
-        width = 0 if self.ends is None else self.ends.shape[1]
+        """The padded pair lists (B, 2, P) on the device(s), with their ends tables from
+        ``ENDS_TABLE_MIN_PARTICLES`` particles on (below, the products scatter)."""
         self.idx = self.put(jnp.asarray(idx_np))
-        self.ends = self.put(jnp.asarray(pair_ends(idx_np, self.state.s.shape[1], width)))
+        N = self.state.s.shape[1]
+        if N >= ENDS_TABLE_MIN_PARTICLES:
+            width = 0 if self.ends is None else self.ends.shape[1]
+            self.ends = self.put(jnp.asarray(pair_ends(idx_np, N, width)))
 
     def put(self, tree):
         return _batch_sharder(self.active.size)(tree) if self.shard else tree
