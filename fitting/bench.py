@@ -43,7 +43,7 @@ def _setup(n: int, seed: int = 3, chunk_steps: int = 50, t_end_s: float = 3.0):
     import jax.numpy as jnp
     from jax_md import partition, space
 
-    from jaxsinter.core import engine
+    from jaxsinter.core import engine, rate_problem
     from jaxsinter.packing.generate import generate_packing
     from jaxsinter.core.params import COPPER, make_params
     from jaxsinter.core.size_distribution import SizeDistribution
@@ -71,7 +71,7 @@ def _setup(n: int, seed: int = 3, chunk_steps: int = 50, t_end_s: float = 3.0):
     params = make_params(gamma_s=COPPER.gamma_s, log_delta_ref=np.log(6e-27), Q_b=COPPER.Q_b,
                          psi_rad=np.deg2rad(COPPER.psi_deg), eta=0.01, T_ref_K=T)
     chunk = engine.make_chunk(engine.StepOptions(chunk_steps=chunk_steps, rotations=False, cg_tol=1e-11))
-    return jax, jnp, engine, pk, state, aux, data, idx, params, chunk
+    return jax, jnp, engine, pk, state, aux, data, rate_problem.PairList(idx), params, chunk
 
 
 def _gradient_worker(mode: str, n: int, n_chunks: int, chunk_steps: int) -> dict:
@@ -79,7 +79,7 @@ def _gradient_worker(mode: str, n: int, n_chunks: int, chunk_steps: int) -> dict
     import jax
 
     jax.config.update("jax_enable_x64", True)
-    jax_, jnp, engine, pk, state, aux, data, idx, params, chunk = _setup(n, chunk_steps=chunk_steps)
+    jax_, jnp, engine, pk, state, aux, data, pairs, params, chunk = _setup(n, chunk_steps=chunk_steps)
     def set_logd(v):
         return params._replace(pair=params.pair._replace(log_delta_ref=jnp.full_like(params.pair.log_delta_ref, v)))
 
@@ -93,7 +93,7 @@ def _gradient_worker(mode: str, n: int, n_chunks: int, chunk_steps: int) -> dict
 
             def body(carry, _):
                 st, ax = carry
-                st, ax, rec = ch(st, ax, p, data, idx)
+                st, ax, rec = ch(st, ax, p, data, pairs)
                 return (st, ax), rec["valid"].sum()
 
             (st, ax), nvalid = jax.lax.scan(body, (state, aux), None, length=n_chunks)

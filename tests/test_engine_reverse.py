@@ -10,6 +10,7 @@ from jax_md import partition
 
 from jaxsinter.core import engine
 from jaxsinter.core import params as P
+from jaxsinter.core import rate_problem as rp
 from jaxsinter.io.packing_file import load_packing
 from jaxsinter.run.neighbours import DISPLACEMENT
 
@@ -39,12 +40,13 @@ def case():
                           H0=H0, r_contact=jnp.asarray(r_c), skin=jnp.asarray(skin),
                           opened_outside=jnp.asarray(0, jnp.int32))
     pr = P.params_from_materials([P.ALUMINA], T_ref_K=T_REF, eta=0.01)
+    pairs = rp.PairList(idx)
     chunk = jax.checkpoint(engine.make_chunk(engine.StepOptions(chunk_steps=STEPS, cg_tol=1e-12)))
 
     def density(p):
         def body(carry, _):
             st, ax = carry
-            st, ax, rec = chunk(st, ax, p, data, idx)
+            st, ax, rec = chunk(st, ax, p, data, pairs)
             return (st, ax), rec["valid"].sum()
 
         (st, ax), n = jax.lax.scan(body, (state, aux), None, length=CHUNKS)

@@ -180,7 +180,7 @@ def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, re
         near = nbr.near_pairs(nbr.allocate(s0, H0, pk.radii_m), s0, H0, pk.radii_m)
         idx_np = pad_pairs(near, pair_capacity(int(np.ceil(1.5 * near.shape[1]))), N)
         idx = jnp.asarray(idx_np)
-        forms = {"scatter": idx, "ends_table": rp.PairList(idx, jnp.asarray(pair_ends(idx_np[None], N)[0]))}
+        forms = {"scatter": rp.PairList(idx), "ends_table": rp.PairList(idx, jnp.asarray(pair_ends(idx_np[None], N)[0]))}
         state = engine.State(s0, H0, jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(0.0))
         data = engine.RunData(radii=jnp.asarray(pk.radii_m), materials=jnp.asarray(pk.materials),
                               sched_t=jnp.asarray([0.0, 1e9]), sched_T=jnp.asarray([T_1100C, T_1100C]),
@@ -189,7 +189,7 @@ def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, re
                               H0=H0, r_contact=jnp.asarray(geo.r_contact_m), skin=jnp.asarray(geo.skin_m),
                               opened_outside=jnp.asarray(0, jnp.int32))
         chunk = jax.jit(engine.make_chunk(StepOptions(rotations=rot, neck_bending=rot, chunk_steps=steps)))
-        state, aux, _ = chunk(state, engine.initial_aux(state, idx.shape[1], jnp.float64, rot), pr, data, idx)
+        state, aux, _ = chunk(state, engine.initial_aux(state, idx.shape[1], jnp.float64, rot), pr, data, forms["scatter"])
         best = {}
         for name, pairs in forms.items():
             jax.block_until_ready(chunk(state, aux, pr, data, pairs))

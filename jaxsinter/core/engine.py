@@ -181,11 +181,10 @@ def skin_exhausted(s, H, s_ref, H_ref, r_contact, skin):
 
 
 def make_step(opts: StepOptions):
-    """Build the pure step function ``step(state, aux, params, data, idx) -> (state, aux, record)``; idx: the
-    (2,P) pair list, or a :class:`rate_problem.PairList` that also carries its ends table (faster CG products)."""
+    """Build the pure step function ``step(state, aux, params, data, pairs) -> (state, aux, record)``;
+    pairs: the neighbour list as a :class:`rate_problem.PairList` (with or without its ends table)."""
 
-    def step(state: State, aux: Aux, params: SinterParams, data: RunData, idx):
-        pairs = idx if isinstance(idx, rp.PairList) else rp.PairList(idx)
+    def step(state: State, aux: Aux, params: SinterParams, data: RunData, pairs: rp.PairList):
         idx = pairs.idx
         N = state.s.shape[0]
         dtype = state.s.dtype
@@ -429,16 +428,16 @@ def sym_weights(dtype):
 
 
 def make_chunk(opts: StepOptions):
-    """``chunk(state, aux, params, data, idx) -> (state, aux, records)``: ``opts.chunk_steps`` steps in one lax.scan."""
+    """``chunk(state, aux, params, data, pairs) -> (state, aux, records)``: ``opts.chunk_steps`` steps in one lax.scan."""
     step = make_step(opts)
 
-    def chunk(state, aux, params, data, idx):
+    def chunk(state, aux, params, data, pairs):
         # checkpointed steps: reverse mode stores the carry of each step, not its intermediates
         # (the contact arrays and CG vectors), and recomputes one step at a time on the way back
         @functools.partial(jax.checkpoint, prevent_cse=False)
         def body(carry, _):
             st, ax = carry
-            st, ax, rec = step(st, ax, params, data, idx)
+            st, ax, rec = step(st, ax, params, data, pairs)
             return (st, ax), rec
 
         (state, aux), records = lax.scan(body, (state, aux), None, length=opts.chunk_steps)
