@@ -160,3 +160,51 @@ def _padded_inputs(pk, idx):
     coeff = lambda mi, mj: (pp.gamma_s[mi, mj], pp.psi[mi, mj], pp.eta[mi, mj], jnp.ones_like(pp.eta[mi, mj]))  # noqa: E731
     return (jnp.asarray(pk.fractional_positions()), jnp.asarray(pk.cell_m), jnp.asarray(pk.radii_m),
             jnp.asarray(idx.astype(np.int32)), jnp.asarray(pk.materials), coeff)
+
+
+@pytest.mark.parametrize("grouping", ["boxes", "scattered"])
+def test_coarse_correction_is_the_translations_of_the_eliminated_operator(cu400, grouping):
+    """The coarse matrix of the two-level preconditioner against Z^T S Z formed densely from the
+    product CG runs (S with rotations and neck moments, free cell, dp3D packing), and its correction
+    against the solve with that matrix. Aggregates: 2x2x2 boxes of the cell (they share contacts
+    across their faces and through the periodic boundary) and 50 groups of scattered particles
+    (i mod 50). The cell-coupling part Z^T C E^-1 C^T Z is 6e-4 of the matrix here (measured), so
+    leaving it out fails the 1e-12 bound."""
+    c, N, L, eps, fm, b = _system(cu400, (1.0,) * 6, True)
+    s = jnp.asarray(cu400.fractional_positions())
+    agg, A = rp.cell_bins(s, (2, 2, 2)) if grouping == "boxes" else (jnp.arange(N) % 50, 50)
+    op = rp.make_particle_operator(c, N, L, eps, fm, True)
+    op2 = rp.make_particle_operator(c, N, L, eps, fm, True, aggregates=(agg, A))
+    Z = np.zeros((6, N, 3 * A))
+    for k in range(3):
+        Z[k, np.arange(N), 3 * np.asarray(agg) + k] = 1.0  # rigid translation of an aggregate along axis k
+    Z = jnp.asarray(Z.reshape(6 * N, 3 * A))
+    Sc = Z.T @ jax.vmap(lambda z: op.apply(z.reshape(6, N)).ravel(), in_axes=1, out_axes=1)(Z)
+    Kc = op2.coarse_matrix
+    assert float(jnp.abs(Kc - Sc).max()) < 1e-12 * float(jnp.abs(Sc).max())
+    # the correction: y per aggregate (the same on each of its particles) solves Kc y = Z^T r; a
+    # residual test, since Kc's condition number (~1e10: the rigid translation of the whole
+    # packing is held by the 1e-9 drag alone) bounds the error of y only to ~1e-6
+    R = jnp.asarray(np.random.default_rng(3).normal(size=(6, N)))
+    y_particles = (op2.precond(R) - op.precond(R))
+    first = np.array([np.flatnonzero(np.asarray(agg) == a)[0] for a in range(A)])
+    y = y_particles[:3, first].T.reshape(3 * A)
+    assert float(jnp.abs(y_particles[:3] - y.reshape(A, 3)[agg].T).max()) <= 1e-9 * float(jnp.abs(y).max())
+    assert float(jnp.abs(y_particles[3:]).max()) <= 1e-12 * float(jnp.abs(op.precond(R)[3:]).max())
+    res = Kc @ y - Z.T @ R.ravel()
+    assert float(jnp.abs(res).max()) < 1e-10 * float(jnp.abs(Kc).max()) * float(jnp.abs(y).max())
+
+
+def test_coarse_correction_leaves_the_converged_rates_unchanged(cu400):
+    """Only the preconditioner changes: converged (cg_tol 1e-12) the rates with and without the
+    coarse correction agree in the energy norm of K as two converged solves do."""
+    c, N, L, eps, fm, b = _system(cu400, (1.0,) * 6, True)
+    x0 = rp.Unknowns(jnp.zeros((3, N)), jnp.zeros((3, N)), jnp.zeros(6))
+    agg = rp.cell_bins(jnp.asarray(cu400.fractional_positions()), (2, 2, 2))
+    ref, ri = rp.solve_rates(c, b, x0, N, L, eps, fm, True, 1e-12, 20000)
+    got, gi = rp.solve_rates(c, b, x0, N, L, eps, fm, True, 1e-12, 20000, aggregates=agg)
+    assert int(ri.iterations) < 20000 and int(gi.iterations) < 20000
+    K = rp.make_matvec(c, N, L, eps, fm, True)
+    d = jax.tree_util.tree_map(lambda x, y: x - y, got, ref)
+    energy = lambda v: float(sum(jnp.vdot(x, y) for x, y in zip(v, K(v))))  # noqa: E731
+    assert np.sqrt(energy(d) / energy(ref)) < 1e-5

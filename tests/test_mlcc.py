@@ -204,3 +204,33 @@ def test_neck_additive_on_a_ramp_is_the_bare_film_heated_1_22_times_faster():
     e_add = mlcc.BTShrinkage().strain(s_add, [s_add.duration_s])[0]
     e_fast = mlcc.BTShrinkage().strain(s_bare, [s_bare.duration_s])[0]
     assert e_add < e_fast < 0
+
+
+@pytest.mark.slow
+def test_coarse_correction_cuts_cg_on_the_20_um_film_on_the_same_path():
+    """The 20 um x 20 um study film (seed 7, 3 Ni diameters, constrained "bt" cell, neck moments,
+    50 K/min), 6 steps with block-Jacobi alone and with the boxes of film_coarse_bins: at the default
+    cg_tol the coarse correction takes under 0.7 of the CG iterations (measured: seed 0 over 20-30
+    steps 545 -> 247 and 555 -> 255; seed 7 over its first 4 steps, where the warm starts are
+    poorer, 607 -> 353), and both runs take the same steps to the solver's accuracy (step times to
+    10 cg_tol = 1e-5 relative, measured 7e-7; fractional positions within 1e-6, measured 3e-8)."""
+    from jaxsinter.core.engine import StepOptions
+    from jaxsinter.run.control import StopCondition
+    from jaxsinter.run.simulate import simulate_batch
+
+    film = mlcc.make_film(seed=7, lateral_size_um=20.0)
+    bins = mlcc.film_coarse_bins(film)
+    assert bins == (12, 12, 1) and film.n > 3000
+    model, schedule = mlcc.MLCCModel(), mlcc.mlcc_schedule(50.0)
+    runs = {}
+    for b in ((), bins):
+        runs[b] = simulate_batch([film], [model.params()], [schedule], [mlcc.film_cell("bt", schedule, model)],
+                                 StopCondition(max_steps=6),
+                                 StepOptions(max_delta_fraction=0.1, chunk_steps=6, neck_bending=True, coarse_bins=b),
+                                 progress=False)[0]
+    plain, coarse = runs[()], runs[bins]
+    cg = {k: float(np.mean(r.observables["cg_iterations"])) for k, r in (("plain", plain), ("coarse", coarse))}
+    print("CG per step", cg)
+    assert cg["coarse"] < 0.7 * cg["plain"], cg
+    np.testing.assert_allclose(coarse.observables["time_s"], plain.observables["time_s"], rtol=1e-5)
+    assert np.abs(np.asarray(coarse.final_state.s) - np.asarray(plain.final_state.s)).max() < 1e-6

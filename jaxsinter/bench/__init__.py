@@ -1,4 +1,4 @@
-"""Benchmarks: ``python -m jaxsinter.bench {engine,packing,sweep,tomo} [--json FILE]``; the calibration
+"""Benchmarks: ``python -m jaxsinter.bench {engine,packing,sweep,tomo,film} [--json FILE]``; the calibration
 benchmark is ``python -m fitting.bench [--json FILE]`` (jaxsinter never imports fitting).
 
 Speed and memory are measured here, never in timed tests. Each benchmark reports the machine it
@@ -26,7 +26,7 @@ def main(argv=None) -> int:
 
     jax.config.update("jax_enable_x64", True)
     ap = ArgumentParser(prog="python -m jaxsinter.bench")
-    ap.add_argument("which", choices=["engine", "packing", "sweep", "tomo"])
+    ap.add_argument("which", choices=["engine", "packing", "sweep", "tomo", "film"])
     ap.add_argument("--json", help="write the results to this JSON file")
     ap.add_argument("--quick", action="store_true", help="smaller sizes (a smoke run)")
     ap.add_argument("--batch-sizes", default=None, help="sweep: comma-separated batch sizes (default 8,32)")
@@ -40,6 +40,9 @@ def main(argv=None) -> int:
     elif args.which == "packing":
         from .packing import run
         out = run(sizes=(400, 1000) if args.quick else (4000, 32000))
+    elif args.which == "film":
+        from .film import run
+        out = run(lateral_um=10.0 if args.quick else 20.0)
     elif args.which == "tomo":
         from .tomo import run
         out = run(sizes=(128, 256) if args.quick else (256, 512))

@@ -98,6 +98,10 @@ class StepOptions(NamedTuple):
     max_dln_ratio: float = 0.05
     dt_max_s: float = float("inf")
     chunk_steps: int = 200
+    # (bx, by, bz) > 0: CG's block-Jacobi preconditioner gains the coarse correction of the rigid
+    # translations of the particles in each box of this grid of the cell (rate_problem.
+    # coarse_translations; wide films); () = block-Jacobi alone
+    coarse_bins: tuple = ()
 
 
 class RunData(NamedTuple):
@@ -241,8 +245,10 @@ def make_step(opts: StepOptions):
         e_fixed = rate_now * (1.0 - data.free_mask) * L_ref / D_ref
         k_fixed = rp.prescribed_rows(e_fixed, c, N, L_ref, eps[1], opts.rotations)
         b = rp.Unknowns(b.w - k_fixed.w, b.spin - k_fixed.spin, (b.e - k_fixed.e) * data.free_mask)
+        aggregates = rp.cell_bins(state.s, opts.coarse_bins) if opts.coarse_bins else None
         u_free, info = rp.solve_rates(c, b, aux.u, N, L_ref, eps, data.free_mask, opts.rotations,
-                                      opts.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations, pairs.ends)
+                                      opts.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations, pairs.ends,
+                                      aggregates)
         u = rp.Unknowns(u_free.w, u_free.spin, u_free.e * data.free_mask + e_fixed)
 
         # step length from geometry, in Theta

@@ -441,10 +441,11 @@ class ParticleOperator(NamedTuple):
     reduce_rhs: object
     recover: object
     norm_sq: object
+    coarse_matrix: object = None  # (3A,3A) Z^T S Z of the coarse correction, None without aggregates
 
 
 def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask, rotations: bool,
-                           ends=None) -> ParticleOperator:
+                           ends=None, aggregates=None) -> ParticleOperator:
     """Exact elimination of the 6 cell unknowns (their Schur complement on the particles), as CG uses it.
 
     With K = [[A, C], [C^T, E]] (particles, cell), the cell rows give e = E^-1 (b_e - C^T u_p)
@@ -460,6 +461,9 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
     one sum of the forces on w (and of the moments on the spins) onto the particles (through the
     ``ends`` table of :class:`PairList` when given, else a scatter-add); CG iterates on one (d,N)
     array instead of a pytree of three.
+
+    ``aggregates`` = (agg (N,) int, A): adds the coarse correction of :func:`coarse_translations`
+    (particle ``i`` in aggregate ``agg[i]`` of ``A``) to the block-Jacobi preconditioner.
     """
     eps_p, eps_cell = eps
     N, P = n_particles, c.i.shape[0]
@@ -532,8 +536,19 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
         de = E_free @ cell_of(f)
         return scatter(f - damp(strain_velocity(de)), ends_X) + eps_p * X
 
-    def precond(R):
-        return _apply_blocks(Binv, R)
+    Kc = None
+    if aggregates is None:
+        def precond(R):
+            return _apply_blocks(Binv, R)
+    else:
+        def translation_cell_rows(e):  # w rows of C e: the cell coupling of K, as apply has it
+            return scatter(damp(strain_velocity(e)))[:3]
+
+        Kc = coarse_matrix(c, N, *aggregates, eps_p, ct, dcn, n, E_free, translation_cell_rows)
+        coarse = coarse_translations(Kc, *aggregates)
+
+        def precond(R):
+            return _apply_blocks(Binv, R).at[:3].add(coarse(R[:3]))
 
     def flat(b: Unknowns):
         return jnp.concatenate([b.w, b.spin]) if rotations else b.w
@@ -550,11 +565,64 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
         bp = flat(b)
         return jnp.vdot(bp, precond(bp)) + jnp.vdot(b.e, E_inv @ b.e)
 
-    return ParticleOperator(apply, precond, reduce_rhs, recover, norm_sq)
+    return ParticleOperator(apply, precond, reduce_rhs, recover, norm_sq, Kc)
+
+
+def cell_bins(s, bins):
+    """(N,) index of each particle's box in a (bx, by, bz) grid of the cell (fractional positions s
+    (N,3), taken modulo 1): the aggregates of :func:`coarse_translations`; and the box count."""
+    b = jnp.asarray(bins, jnp.int32)
+    k = jnp.clip(jnp.floor(jnp.mod(s, 1.0) * b).astype(jnp.int32), 0, b - 1)
+    return (k[:, 0] * b[1] + k[:, 1]) * b[2] + k[:, 2], int(bins[0] * bins[1] * bins[2])
+
+
+def coarse_matrix(c: Contacts, n_particles: int, agg, n_agg: int, eps_p, ct, dcn, n, E_free,
+                  translation_cell_rows):
+    """S_c = Z^T S Z (3A,3A): the eliminated operator S = A_ww - C E_free C^T on the rigid
+    translations Z (3N,3A) of A aggregates of particles (agg (N,)).
+
+    The Z^T A Z part is summed from each pair's damping (C_p = c_t I + (c_n - c_t) n n; a pair
+    inside one aggregate cancels) and the regularising drag; Z^T C from 6 products of the
+    operator's own cell coupling ``translation_cell_rows``. An empty aggregate keeps a unit diagonal.
+    """
+    A = n_agg
+    ai = agg[jnp.minimum(c.i, n_particles - 1)]  # padded pairs carry zero coefficients
+    aj = agg[jnp.minimum(c.j, n_particles - 1)]
+    nn = n[:, None, :] * n[None, :, :]
+    Cp = jnp.transpose(ct * jnp.eye(3, dtype=n.dtype)[:, :, None] + dcn * nn, (2, 0, 1))  # (P,3,3)
+    keys = jnp.concatenate([ai * A + ai, aj * A + aj, ai * A + aj, aj * A + ai])
+    blocks = jax.ops.segment_sum(jnp.concatenate([Cp, Cp, -Cp, -Cp]), keys, A * A)  # (A*A,3,3)
+    Kc = jnp.transpose(blocks.reshape(A, A, 3, 3), (0, 2, 1, 3)).reshape(3 * A, 3 * A)
+    drag = jax.ops.segment_sum(jnp.broadcast_to(eps_p, (n_particles,)), agg, A)
+    count = jax.ops.segment_sum(jnp.ones(n_particles, n.dtype), agg, A)
+    Kc = Kc + jnp.diag(jnp.repeat(drag + (count == 0), 3))
+    eye6 = jnp.eye(6, dtype=n.dtype)
+    F = jnp.stack([jax.ops.segment_sum(translation_cell_rows(eye6[m]).T, agg, A).reshape(3 * A)
+                   for m in range(6)], axis=1)  # (3A, 6) Z^T C
+    Kc = Kc - F @ E_free @ F.T
+    return 0.5 * (Kc + Kc.T)
+
+
+def coarse_translations(Kc, agg, n_agg: int):
+    """Coarse correction r -> Z S_c^-1 Z^T r of the two-level preconditioner on the w rows (3,N)
+    (S_c = :func:`coarse_matrix`, one dense Cholesky per step).
+
+    M = B^-1 + Z S_c^-1 Z^T is symmetric positive definite, so CG keeps its guarantees; the coarse
+    term removes the slow modes that block-Jacobi leaves, collective motion over many particles
+    (the 20 um MLCC film: 545 -> 247 CG iterations per step, ``python -m jaxsinter.bench film``)."""
+    A = n_agg
+    L = jnp.linalg.cholesky(Kc)
+
+    def apply(r):
+        rc = jax.ops.segment_sum(r.T, agg, A).reshape(3 * A)
+        y = jax.scipy.linalg.cho_solve((L, True), rc).reshape(A, 3)
+        return y[agg].T
+
+    return apply
 
 
 def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref, eps, free_mask,
-                rotations: bool, tol, maxiter: int, fixed_iterations: int = 0, ends=None):
+                rotations: bool, tol, maxiter: int, fixed_iterations: int = 0, ends=None, aggregates=None):
     """Solve K u = b for the rates (differentiable through ``lax.custom_linear_solve``).
 
     The cell unknowns are eliminated exactly (:func:`make_particle_operator`); CG runs on the
@@ -562,7 +630,7 @@ def solve_rates(c: Contacts, b: Unknowns, x0: Unknowns, n_particles: int, L_ref,
     is symmetric, so reverse mode transposes the solve by solving again.
     """
     matvec = make_matvec(c, n_particles, L_ref, eps, free_mask, rotations)
-    op = make_particle_operator(c, n_particles, L_ref, eps, free_mask, rotations, ends)
+    op = make_particle_operator(c, n_particles, L_ref, eps, free_mask, rotations, ends, aggregates)
     x0 = jax.tree_util.tree_map(lax.stop_gradient, x0)
     X0 = jnp.concatenate([x0.w, x0.spin]) if rotations else x0.w
 

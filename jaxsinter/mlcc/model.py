@@ -339,6 +339,28 @@ def make_film(seed: int = 0, ni_thickness_diameters: float = 3.0, bt_additive: f
     return Packing(x, r, Hn, mats, MATERIAL_NAMES).validate(0.25)
 
 
+COARSE_BOX_DIAMETERS = 3.0
+
+
+def film_coarse_bins(packing, box_diameters: float = COARSE_BOX_DIAMETERS) -> tuple:
+    """``StepOptions.coarse_bins`` of a film: in-plane boxes about ``box_diameters`` mean particle
+    diameters wide (at least 1 per axis), one box through the thickness.
+
+    On the 20 um film (3 918 particles) the boxes of 3 diameters (12 x 12) take CG from 555 to 255
+    iterations per step and the wall per step from 1.30 to 0.62 s (``python -m jaxsinter.bench
+    film``; tests/test_mlcc.py asserts < 0.7 of the iterations on another seed); on films of
+    5-10 um the count is about unchanged (122 -> 121 at 5 um, 278 -> 269 at 10 um, 40 and 5 steps of
+    seed 0): the coarse level removes the iterations that grow with the film's width, not those
+    within a box. Off by default (``StepOptions.coarse_bins = ()``).
+    """
+    d = 2.0 * float(np.mean(packing.radii_m)) * float(box_diameters)
+    if not (np.isfinite(d) and d > 0):
+        raise InputError("box_diameters", box_diameters, "must be > 0")
+    H = np.asarray(packing.cell_m)
+    return (max(1, int(round(float(np.linalg.norm(H[:, 0])) / d))),
+            max(1, int(round(float(np.linalg.norm(H[:, 1])) / d))), 1)
+
+
 def theta_ni_at_end(schedule: Schedule, model: MLCCModel = MLCCModel(), n: int = 20001) -> float:
     """Theta_Ni = int Delta_b^Ni(T(t)) dt over the schedule (m^6/J)."""
     ni = nickel(model.ni_delta_D0b)
