@@ -208,3 +208,11 @@ def test_coarse_correction_leaves_the_converged_rates_unchanged(cu400):
     d = jax.tree_util.tree_map(lambda x, y: x - y, got, ref)
     energy = lambda v: float(sum(jnp.vdot(x, y) for x, y in zip(v, K(v))))  # noqa: E731
     assert np.sqrt(energy(d) / energy(ref)) < 1e-5
+
+
+@pytest.mark.parametrize("bins", [(2, 2), (0, 2, 2), (2.5, 2, 1)])
+def test_bad_coarse_bins_name_the_option(bins):
+    from jaxsinter.errors import InputError
+
+    with pytest.raises(InputError, match="coarse_bins"):
+        rp.cell_bins(jnp.zeros((4, 3)), bins)

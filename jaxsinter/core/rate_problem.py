@@ -36,6 +36,7 @@ from jax.flatten_util import ravel_pytree
 
 from jax_md import space
 
+from ..errors import InputError
 from . import contact
 
 # Voigt order of the 6 strain-rate / stress components.
@@ -571,6 +572,8 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
 def cell_bins(s, bins):
     """(N,) index of each particle's box in a (bx, by, bz) grid of the cell (fractional positions s
     (N,3), taken modulo 1): the aggregates of :func:`coarse_translations`; and the box count."""
+    if len(bins) != 3 or any(int(x) != x or x < 1 for x in bins):
+        raise InputError("StepOptions.coarse_bins", bins, "give three box counts >= 1, or () for none")
     b = jnp.asarray(bins, jnp.int32)
     k = jnp.clip(jnp.floor(jnp.mod(s, 1.0) * b).astype(jnp.int32), 0, b - 1)
     return (k[:, 0] * b[1] + k[:, 1]) * b[2] + k[:, 2], int(bins[0] * bins[1] * bins[2])
@@ -609,7 +612,7 @@ def coarse_translations(Kc, agg, n_agg: int):
 
     M = B^-1 + Z S_c^-1 Z^T is symmetric positive definite, so CG keeps its guarantees; the coarse
     term removes the slow modes that block-Jacobi leaves, collective motion over many particles
-    (the 20 um MLCC film: 545 -> 247 CG iterations per step, ``python -m jaxsinter.bench film``)."""
+    (the 20 um MLCC film: 555 -> 255 CG iterations per step, ``python -m jaxsinter.bench film``)."""
     A = n_agg
     L = jnp.linalg.cholesky(Kc)
 
