@@ -283,3 +283,26 @@ def test_ni_thickness_axis_sets_the_layer_thickness():
     assert h[1] - h[0] == pytest.approx(2.0, abs=0.5)
     with pytest.raises(InputError, match="ni_thickness"):
         sweep.make_packing(sweep.load_config({"packing": {"ni_thickness": -1.0}}))
+
+
+def test_coarse_box_diameters_reach_the_step_options_of_the_batch():
+    """numerics.coarse_box_diameters sets the CG coarse correction of the sweep's runs (the boxes of
+    mlcc.film_coarse_bins of its films); 0, the default, leaves it off; a bad value or films of
+    different width (which need different grids) is an InputError naming the key."""
+    from jaxsinter.mlcc import model as mlcc
+
+    films = [mlcc.make_film(seed=s, lateral_size_um=3.0, ni_thickness_diameters=2.0) for s in (0, 1)]
+    num = lambda d: sweep.load_config({"numerics": {"coarse_box_diameters": d}})["numerics"]  # noqa: E731
+    assert sweep.load_config()["numerics"]["coarse_box_diameters"] == 0.0
+    assert sweep._coarse_bins(films, num(0.0)["coarse_box_diameters"]) == ()
+    assert sweep._coarse_bins(films, num(1.0)["coarse_box_diameters"]) == mlcc.film_coarse_bins(films[0], 1.0)
+    assert mlcc.film_coarse_bins(films[0], 1.0)[0] >= 2  # a grid, not one box
+    cfg = sweep.load_config({"packing": {"lateral_size_um": 3.0, "ni_thickness": 2.0},
+                             "numerics": {"coarse_box_diameters": 1.0}})
+    runs = sweep._SweepRuns.of(sweep.build_variants(cfg, {}), films[:1], cfg["numerics"])
+    assert runs.options.coarse_bins == mlcc.film_coarse_bins(films[0], 1.0)
+    with pytest.raises(InputError, match="coarse_box_diameters"):
+        sweep._coarse_bins(films, -1.0)
+    wide = mlcc.make_film(seed=0, lateral_size_um=6.0, ni_thickness_diameters=2.0)
+    with pytest.raises(InputError, match="different box grids"):
+        sweep._coarse_bins([films[0], wide], 1.0)

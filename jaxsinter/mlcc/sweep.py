@@ -29,7 +29,10 @@ Config sections (all optional; defaults in ``DEFAULT_CONFIG``)::
     [numerics]  max_delta_fraction, chunk_steps, cg_tol, cg_fixed_iterations, max_steps,
                 pixel_fraction (pixel / min Ni radius), neck_bending (default true: neck
                 bending/twisting moments, engine.StepOptions; without them additive particles
-                hanging on one small neck roll freely and hold the explicit step near zero)
+                hanging on one small neck roll freely and hold the explicit step near zero),
+                coarse_box_diameters (default 0 = off: > 0 adds CG's coarse correction over
+                in-plane boxes of that many mean diameters, jaxsinter.mlcc.model.film_coarse_bins;
+                it halves the iterations on 20 um films and does nothing at 5-10 um)
 
 Vary names: any key of the sections above (bare name, e.g. ``heating_rate``,
 ``bt_additive``, ``ni_thickness``, ``T_end_C``, ``ni_bt_gamma_s``); ``bt_additive`` may be
@@ -67,7 +70,7 @@ DEFAULT_CONFIG = {
     "schedule": dict(heating_rate=10.0, T_start_C=700.0, T_end_C=1150.0, hold_s=0.0),
     "model": dict(cell="bt"),
     "numerics": dict(max_delta_fraction=0.05, chunk_steps=100, cg_tol=1e-6, cg_fixed_iterations=0,
-                     pixel_fraction=0.125, max_steps=200000, neck_bending=True),
+                     pixel_fraction=0.125, max_steps=200000, neck_bending=True, coarse_box_diameters=0.0),
 }
 ALIASES = {"bt_additive_volume_fraction": "bt_additive", "ni_thickness_diameters": "ni_thickness",
            "rate": "heating_rate"}
@@ -301,6 +304,22 @@ def _sweep_packings(variants, equalise_seeds: bool) -> list:
     return [cache[_packing_key(v.config)][0] for v in variants]
 
 
+def _coarse_bins(packs, box_diameters) -> tuple:
+    """StepOptions.coarse_bins shared by the sweep's films (one StepOptions serves the batch)."""
+    from .model import film_coarse_bins
+
+    d = float(box_diameters)
+    if d == 0:
+        return ()
+    if not (np.isfinite(d) and d > 0):
+        raise InputError("numerics.coarse_box_diameters", box_diameters, "must be > 0 (mean diameters), or 0 for none")
+    grids = {film_coarse_bins(p, d) for p in packs}
+    if len(grids) > 1:
+        raise InputError("numerics.coarse_box_diameters", box_diameters,
+                         f"the films give different box grids {sorted(grids)}: sweep each lateral size on its own")
+    return grids.pop()
+
+
 @dataclasses.dataclass
 class _SweepRuns:
     """Per variant (sweep order): packing, parameters, schedule, cell control, model and the reduced
@@ -335,7 +354,8 @@ class _SweepRuns:
             cells.append(film_cell(str(c["model"].get("cell", "bt")), sc, m))
         opts = StepOptions(max_delta_fraction=float(num["max_delta_fraction"]), chunk_steps=int(num["chunk_steps"]),
                            cg_tol=float(num["cg_tol"]), cg_fixed_iterations=int(num["cg_fixed_iterations"]),
-                           neck_bending=bool(num["neck_bending"]))
+                           neck_bending=bool(num["neck_bending"]),
+                           coarse_bins=_coarse_bins(packs, num["coarse_box_diameters"]))
         theta = [theta_ni_at_end(s, m) for s, m in zip(scheds, models)]
         return _SweepRuns(packs, params, scheds, cells, models, theta, opts, int(num["max_steps"]),
                           float(num["pixel_fraction"]))
