@@ -214,7 +214,6 @@ def test_coarse_correction_cuts_cg_on_the_20_um_film_on_the_same_path():
     steps 545 -> 247 and 555 -> 255; seed 7 over its first 4 steps, where the warm starts are
     poorer, 607 -> 353), and both runs take the same steps to the solver's accuracy (step times to
     10 cg_tol = 1e-5 relative, measured 7e-7; fractional positions within 1e-6, measured 3e-8)."""
-    from jaxsinter.core.engine import StepOptions
     from jaxsinter.run.control import StopCondition
     from jaxsinter.run.simulate import simulate_batch
 
@@ -226,7 +225,7 @@ def test_coarse_correction_cuts_cg_on_the_20_um_film_on_the_same_path():
     for b in ((), bins):
         runs[b] = simulate_batch([film], [model.params()], [schedule], [mlcc.film_cell("bt", schedule, model)],
                                  StopCondition(max_steps=6),
-                                 StepOptions(max_delta_fraction=0.1, chunk_steps=6, neck_bending=True, coarse_bins=b),
+                                 mlcc.study_step_options(chunk_steps=6, coarse_bins=b),
                                  progress=False)[0]
     plain, coarse = runs[()], runs[bins]
     cg = {k: float(np.mean(r.observables["cg_iterations"])) for k, r in (("plain", plain), ("coarse", coarse))}

@@ -44,7 +44,6 @@ def _run(film, rate, additive, step, cell="bt"):
     """One film on the 700 -> 1150 degC ramp: discontinuity (fraction) at the end, green, tracked
     during the run, and the final packing."""
     from jaxsinter.mlcc.discontinuity import DiscontinuityTracker, discontinuity
-    from jaxsinter.core.engine import StepOptions
     from jaxsinter.run.control import StopCondition
     from jaxsinter.run.simulate import simulate_batch
 
@@ -53,7 +52,7 @@ def _run(film, rate, additive, step, cell="bt"):
     pix = 0.125 * float(film.radii_m.min())
     tracker = DiscontinuityTracker([film], pixel_size_m=pix)
     r = simulate_batch([film], [m.params()], [sc], [mlcc.film_cell(cell, sc, m)], StopCondition(),
-                       StepOptions(max_delta_fraction=step, chunk_steps=500, neck_bending=True),
+                       mlcc.study_step_options(max_delta_fraction=step),
                        on_chunk=tracker)[0]
     final = discontinuity(r.final_packing, "Ni", pixel_size_m=pix)
     return dict(green=discontinuity(film, "Ni", pixel_size_m=pix).discontinuity, disc=final.discontinuity,

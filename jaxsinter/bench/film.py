@@ -16,7 +16,6 @@ import numpy as np
 
 
 def run(lateral_um: float = 20.0, steps: int = 20, repeats: int = 2, seed: int = 0) -> dict:
-    from ..core.engine import StepOptions
     from ..mlcc import model as mlcc
     from ..run.control import StopCondition
     from ..run.simulate import simulate_batch
@@ -30,7 +29,7 @@ def run(lateral_um: float = 20.0, steps: int = 20, repeats: int = 2, seed: int =
     def once(b):
         t = time.perf_counter()
         r = simulate_batch([film], [model.params()], [schedule], [cell], StopCondition(max_steps=steps),
-                           StepOptions(max_delta_fraction=0.1, chunk_steps=steps, neck_bending=True, coarse_bins=b),
+                           mlcc.study_step_options(chunk_steps=steps, coarse_bins=b),
                            progress=False)[0]
         return time.perf_counter() - t, r
 

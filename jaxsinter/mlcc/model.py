@@ -339,6 +339,14 @@ def make_film(seed: int = 0, ni_thickness_diameters: float = 3.0, bt_additive: f
     return Packing(x, r, Hn, mats, MATERIAL_NAMES).validate(0.25)
 
 
+def study_step_options(**overrides):
+    """``StepOptions`` of the MLCC study (notebooks/mlcc_results): ``max_delta_fraction`` 0.1, neck
+    moments, chunks of 500 steps; keyword overrides of any other field (e.g. ``coarse_bins``)."""
+    from ..core.engine import StepOptions
+
+    return StepOptions(**{"max_delta_fraction": 0.1, "chunk_steps": 500, "neck_bending": True, **overrides})
+
+
 COARSE_BOX_DIAMETERS = 3.0
 
 

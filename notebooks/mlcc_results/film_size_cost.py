@@ -19,7 +19,6 @@ jax.config.update("jax_enable_x64", True)
 
 import numpy as np  # noqa: E402
 
-from jaxsinter.core.engine import StepOptions  # noqa: E402
 from jaxsinter.mlcc import model as mlcc  # noqa: E402
 from jaxsinter.run.control import StopCondition  # noqa: E402
 from jaxsinter.run.simulate import simulate_batch  # noqa: E402
@@ -43,7 +42,7 @@ def measure(lateral_um: float, rate: float, n_steps: int, seed: int) -> dict:
     t1 = time.time()
     simulate_batch([film], [model.params()], [schedule], [mlcc.film_cell("bt", schedule, model)],
                    StopCondition(max_steps=n_steps),
-                   StepOptions(max_delta_fraction=0.1, chunk_steps=500, neck_bending=True), on_chunk=on_chunk)
+                   mlcc.study_step_options(), on_chunk=on_chunk)
     later = rows[1:] if len(rows) > 1 else rows
     steps = sum(r["steps"] for r in later)
     wall = (later[-1]["wall"] - (rows[0]["wall"] if len(rows) > 1 else t1))

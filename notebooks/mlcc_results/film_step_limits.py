@@ -11,7 +11,7 @@ import sys, time, json
 import jax
 jax.config.update("jax_enable_x64", True)
 import numpy as np
-from jaxsinter.core.engine import StepOptions, LIMIT_KINDS
+from jaxsinter.core.engine import LIMIT_KINDS
 from jaxsinter.mlcc import model as mlcc
 from jaxsinter.run.control import StopCondition
 from jaxsinter.run.simulate import simulate_batch
@@ -22,7 +22,7 @@ model, schedule = mlcc.MLCCModel(), mlcc.mlcc_schedule(50.0)
 t0 = time.time()
 res = simulate_batch([film], [model.params()], [schedule], [mlcc.film_cell("bt", schedule, model)],
                StopCondition(max_steps=nsteps),
-               StepOptions(max_delta_fraction=mdf, chunk_steps=nsteps, neck_bending=True, cg_tol=tol), progress=False)
+               mlcc.study_step_options(max_delta_fraction=mdf, chunk_steps=nsteps, cg_tol=tol), progress=False)
 r = res[0]
 rows = r.observables
 keys = list(rows.keys())

@@ -23,7 +23,6 @@ jax.config.update("jax_enable_x64", True)
 
 from jaxsinter.mlcc import model as mlcc  # noqa: E402
 from jaxsinter.mlcc.discontinuity import DiscontinuityTracker, discontinuity  # noqa: E402
-from jaxsinter.core.engine import StepOptions  # noqa: E402
 from jaxsinter.io.packing_file import save_packing  # noqa: E402
 from jaxsinter.run.control import StopCondition  # noqa: E402
 from jaxsinter.run.simulate import simulate_batch  # noqa: E402
@@ -55,7 +54,7 @@ def progress(b, rows, st, ever):
 
 tracker = DiscontinuityTracker([pk], chain=progress, pixel_size_m=pix)
 r = simulate_batch([pk], [m.params()], [sc], [mlcc.film_cell(a.cell, sc, m)], StopCondition(),
-                   StepOptions(max_delta_fraction=0.1, chunk_steps=500, neck_bending=True), on_chunk=tracker)[0]
+                   mlcc.study_step_options(), on_chunk=tracker)[0]
 d = discontinuity(r.final_packing, "Ni", pixel_size_m=pix)
 tag = run_tag(dict(seed=a.seed, rate=a.rate, cell=a.cell, additive=a.additive, additive_model=a.additive_model))
 os.makedirs(a.out, exist_ok=True)
