@@ -98,7 +98,10 @@ def cmd_demo(out_dir):
 
 
 def main(argv=None):
+    from jaxsinter.run.compilation_cache import enable_compilation_cache
+
     jax.config.update("jax_enable_x64", True)
+    enable_compilation_cache()
     ap = ArgumentParser(prog="fitting", description="Calibrate jaxsinter on densification curves.")
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("calibrate", help="fit ln Delta_ref, Q_b (...) on a sample's runs")

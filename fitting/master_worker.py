@@ -123,7 +123,7 @@ class _Bar:
 def _in_processes(meta, seeds, settings, workers, bar):
     with tempfile.TemporaryDirectory(prefix="jaxsinter-masters-") as tmp:
         # the worker imports what this process imports (a checkout on sys.path, not only an install)
-        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p))
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in sys.path if p), **_compilation_cache_env())
         pending, running, out = list(seeds), {}, {}
         try:
             while pending or running:
@@ -181,10 +181,24 @@ def _read_result(path, returncode, seed):
                            "without a result (killed, or out of memory?)") from None
 
 
+def _compilation_cache_env() -> dict:
+    """The workers cache compiled programs where their parent does (``jaxsinter.run.
+    compilation_cache``), and not at all when it does not."""
+    import jax
+
+    from jaxsinter.run.compilation_cache import ENV
+
+    folder = jax.config.values.get("jax_compilation_cache_dir")
+    return {ENV: str(folder) if folder else "off"}
+
+
 def _main(src: str, dst: str) -> int:
     import jax
 
+    from jaxsinter.run.compilation_cache import enable_compilation_cache
+
     jax.config.update("jax_enable_x64", True)  # as every entry point does: the physics runs in float64
+    enable_compilation_cache()  # the parent's folder, or off (_compilation_cache_env)
     with open(src, "rb") as f:
         meta, seed, settings = pickle.load(f)
     report = lambda fr: print(f"PROGRESS {fr:.4f}", flush=True)  # noqa: E731

@@ -1,4 +1,6 @@
 """Test configuration: float64 everywhere (set once, before any array is made)."""
+import os
+
 import jax
 
 jax.config.update("jax_enable_x64", True)
@@ -12,3 +14,8 @@ LONGEST_FILES_FIRST = ("test_mlcc_trends.py", "test_fitting_calibration.py", "te
 def pytest_collection_modifyitems(config, items):
     rank = {name: k for k, name in enumerate(LONGEST_FILES_FIRST)}
     items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: the rest keep their order
+
+
+# The command lines cache compiled programs (jaxsinter.run.compilation_cache); the tests leave the
+# user's cache folder alone, and the test of the cache gives its own folder
+os.environ.setdefault("JAXSINTER_XLA_CACHE", "off")

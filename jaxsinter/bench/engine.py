@@ -1,7 +1,9 @@
 """Engine benchmark (``python -m jaxsinter.bench engine``).
 
 (a) wall time, cold (with compilation) and warm (same process), for the dp3D 400-particle copper
-    packing from 0.6365 to 0.90 at 1100 C (no rotations, as in its dp3D input);
+    packing from 0.6365 to 0.90 at 1100 C (no rotations, as in its dp3D input); and the same run
+    through the command line from process start, with the compilation cache off, empty and filled
+    (:func:`cli_rows`);
 (b) cost per particle-step (ns) and per 0.01 of densification for N = 400, 3 200 and 25 600
     (the dp3D packing tiled 1x, 2x2x2 and 4x4x4: the same local structure at every size);
 (c) one contact-force evaluation and one CG matrix-vector product (the product CG runs: the
@@ -17,10 +19,14 @@
 (g) the sum of pair forces onto the particles in the CG product through the ends table of
     :class:`rate_problem.PairList` against a scatter-add: one compiled chunk of 20 warm steps on the
     tiled dp3D packing run with both forms of the same list, alternately, best of 4 (a ratio measured
-    in one process).
+    in one process);
+(h) XLA's fusion emitters: one chunk of the tiled dp3D packing compiled with the default (MLIR) and
+    with the older emitters, compilation and warm wall per step run alternately in one process
+    (:func:`emitter_rows`: why the engine keeps XLA's default).
 """
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 
@@ -163,33 +169,44 @@ def copper_row(n: int = 120) -> dict:
             **_wall_run(pk, pr, isothermal(T, 1e12), StopCondition(density=0.95), StepOptions())}
 
 
-def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, repeats: int = 4) -> list:
-    """(g): per (tiling k, rotations), the wall of a warm chunk with the ends table over that with the scatter."""
+def _chunk_inputs(pk: Packing, rotations: bool, ends: bool = False):
+    """(state, params, data, pairs) of one packing at 1100 C, with its near-pair list (and ends table)
+    as the driver builds them, for timing compiled chunks of ``engine.make_chunk`` directly."""
     from ..core import engine
     from ..run.neighbours import NeighbourGeometry, pad_pairs, pair_capacity, pair_ends
-    from ..io.dp3d import read_coordinates
 
     pr = jax.tree_util.tree_map(lambda x: jnp.asarray(x, jnp.float64),
                                 P.params_from_materials([P.COPPER], T_ref_K=T_1100C, eta=0.01))
+    N, geo = pk.n, NeighbourGeometry.of([pk])
+    nbr = Neighbours(DISPLACEMENT, pk.cell_m, geo.r_contact_m, geo.skin_m, 1.5, jnp.float64)
+    s0, H0 = jnp.asarray(pk.fractional_positions()), jnp.asarray(pk.cell_m)
+    near = nbr.near_pairs(nbr.allocate(s0, H0, pk.radii_m), s0, H0, pk.radii_m)
+    idx_np = pad_pairs(near, pair_capacity(int(np.ceil(1.5 * near.shape[1]))), N)
+    pairs = rp.PairList(jnp.asarray(idx_np), jnp.asarray(pair_ends(idx_np[None], N)[0]) if ends else None)
+    state = engine.State(s0, H0, jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(0.0))
+    data = engine.RunData(radii=jnp.asarray(pk.radii_m), materials=jnp.asarray(pk.materials),
+                          sched_t=jnp.asarray([0.0, 1e9]), sched_T=jnp.asarray([T_1100C, T_1100C]),
+                          t_end=jnp.asarray(1e9), rho_stop=jnp.asarray(2.0), free_mask=jnp.ones(6),
+                          sigma_ext=jnp.zeros(6), strain_rate=jnp.zeros((2, 6)), strain_rate_t=jnp.asarray([0.0, 1e9]),
+                          H0=H0, r_contact=jnp.asarray(geo.r_contact_m), skin=jnp.asarray(geo.skin_m),
+                          opened_outside=jnp.asarray(0, jnp.int32))
+    return state, pr, data, pairs
+
+
+def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, repeats: int = 4) -> list:
+    """(g): per (tiling k, rotations), the wall of a warm chunk with the ends table over that with the scatter."""
+    from ..core import engine
+    from ..io.dp3d import read_coordinates
+
     rows = []
     for k, rot in cases:
         pk = tile(read_coordinates(DP3D), k)
-        N, geo = pk.n, NeighbourGeometry.of([pk])
-        nbr = Neighbours(DISPLACEMENT, pk.cell_m, geo.r_contact_m, geo.skin_m, 1.5, jnp.float64)
-        s0, H0 = jnp.asarray(pk.fractional_positions()), jnp.asarray(pk.cell_m)
-        near = nbr.near_pairs(nbr.allocate(s0, H0, pk.radii_m), s0, H0, pk.radii_m)
-        idx_np = pad_pairs(near, pair_capacity(int(np.ceil(1.5 * near.shape[1]))), N)
-        idx = jnp.asarray(idx_np)
-        forms = {"scatter": rp.PairList(idx), "ends_table": rp.PairList(idx, jnp.asarray(pair_ends(idx_np[None], N)[0]))}
-        state = engine.State(s0, H0, jnp.asarray(0.0), jnp.asarray(0.0), jnp.asarray(0.0))
-        data = engine.RunData(radii=jnp.asarray(pk.radii_m), materials=jnp.asarray(pk.materials),
-                              sched_t=jnp.asarray([0.0, 1e9]), sched_T=jnp.asarray([T_1100C, T_1100C]),
-                              t_end=jnp.asarray(1e9), rho_stop=jnp.asarray(2.0), free_mask=jnp.ones(6),
-                              sigma_ext=jnp.zeros(6), strain_rate=jnp.zeros((2, 6)), strain_rate_t=jnp.asarray([0.0, 1e9]),
-                              H0=H0, r_contact=jnp.asarray(geo.r_contact_m), skin=jnp.asarray(geo.skin_m),
-                              opened_outside=jnp.asarray(0, jnp.int32))
+        N = pk.n
+        state, pr, data, with_ends = _chunk_inputs(pk, rot, ends=True)
+        forms = {"scatter": rp.PairList(with_ends.idx), "ends_table": with_ends}
         chunk = jax.jit(engine.make_chunk(StepOptions(rotations=rot, neck_bending=rot, chunk_steps=steps)))
-        state, aux, _ = chunk(state, engine.initial_aux(state, idx.shape[1], jnp.float64, rot), pr, data, forms["scatter"])
+        state, aux, _ = chunk(state, engine.initial_aux(state, with_ends.idx.shape[1], jnp.float64, rot), pr, data,
+                              forms["scatter"])
         best = {}
         for name, pairs in forms.items():
             jax.block_until_ready(chunk(state, aux, pr, data, pairs))
@@ -202,6 +219,73 @@ def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, re
                      "mean_cg_iterations": float(out[2]["cg_iterations"].mean()),
                      **{f"{name}_ns_per_particle_step": w / (steps * N) * 1e9 for name, w in best.items()},
                      "ends_table_over_scatter": best["ends_table"] / best["scatter"]})
+    return rows
+
+
+def emitter_rows(cases=((1, False), (1, True), (2, False), (2, True)), steps: int = 40, repeats: int = 4) -> list:
+    """(h): per (tiling k, rotations), one chunk compiled with XLA:CPU's default (MLIR) fusion
+    emitters and with its older ones (compiler option ``xla_cpu_use_fusion_emitters=False``): the
+    first call (compilation and one chunk, s), the warm wall per step (best of ``repeats``, the two
+    run alternately from the same state), their ratio, and the largest difference of the final
+    fractional positions. The ends table as the driver uses it (from ``ENDS_TABLE_MIN_PARTICLES`` on).
+    The engine keeps the default: the older emitters compile 1-2 s faster but ran the chunk
+    1.2-1.6x slower at N = 400 and 3 200 (2 CPU cores, jaxlib 0.10.2)."""
+    from ..core import engine
+    from ..io.dp3d import read_coordinates
+    from ..run.simulate import ENDS_TABLE_MIN_PARTICLES
+
+    rows = []
+    for k, rot in cases:
+        pk = tile(read_coordinates(DP3D), k)
+        state, pr, data, pairs = _chunk_inputs(pk, rot, ends=pk.n >= ENDS_TABLE_MIN_PARTICLES)
+        chunk = engine.make_chunk(StepOptions(rotations=rot, neck_bending=rot, chunk_steps=steps))
+        aux = engine.initial_aux(state, pairs.idx.shape[1], jnp.float64, rot)
+        jits = {"mlir": jax.jit(chunk), "legacy": jax.jit(chunk, compiler_options={"xla_cpu_use_fusion_emitters": False})}
+        compile_s, best, final = {}, {}, {}
+        for name, f in jits.items():
+            t = time.perf_counter()
+            jax.block_until_ready(f(state, aux, pr, data, pairs))
+            compile_s[name] = time.perf_counter() - t
+        for _ in range(repeats):
+            for name, f in jits.items():
+                t = time.perf_counter()
+                out = jax.block_until_ready(f(state, aux, pr, data, pairs))
+                best[name] = min(best.get(name, np.inf), time.perf_counter() - t)
+                final[name] = np.asarray(out[0].s)
+        ds = final["legacy"] - final["mlir"]
+        rows.append({"N": pk.n, "rotations": rot, "steps": steps,
+                     "mean_cg_iterations": float(out[2]["cg_iterations"].mean()),
+                     **{f"{name}_first_call_s": v for name, v in compile_s.items()},
+                     **{f"{name}_ms_per_step": v / steps * 1e3 for name, v in best.items()},
+                     "legacy_over_mlir": best["legacy"] / best["mlir"],
+                     "max_abs_ds": float(np.max(np.abs(ds - np.round(ds))))})
+    return rows
+
+
+def cli_rows(until: str = "density>=0.90") -> list:
+    """(a) through the command line: ``jaxsinter simulate --dp3d`` on the dp3D input, wall from
+    process start to exit, with the compilation cache off, empty, then filled by that run
+    (:mod:`jaxsinter.run.compilation_cache`)."""
+    import subprocess
+    import sys
+    import tempfile
+
+    from ..run.compilation_cache import ENV
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        cache = Path(tmp) / "xla"
+        for label, where in (("off", "off"), ("empty", str(cache)), ("filled", str(cache))):
+            out = Path(tmp) / f"{label}.h5"
+            t = time.perf_counter()
+            r = subprocess.run([sys.executable, "-m", "jaxsinter", "simulate", "--dp3d", str(DP3D.parent / "input_dp3D"),
+                                "--until", until, "--out", str(out), "--quiet"],
+                               capture_output=True, text=True, env=dict(os.environ, **{ENV: where}))
+            wall = time.perf_counter() - t
+            if r.returncode != 0:
+                raise RuntimeError(f"jaxsinter simulate failed: {r.stderr.strip().splitlines()[-1:]}")
+            rows.append({"cache": label, "wall_s": wall, "stdout": r.stdout.strip().splitlines()[-1],
+                         "cache_entries": len(list(cache.iterdir())) if cache.exists() else 0})
     return rows
 
 
@@ -224,6 +308,7 @@ def run(quick: bool = False) -> dict:
                      "mean_cg_iterations": float(o["cg_iterations"][:-1].mean()),
                      "time_to_0.90_s": float(np.interp(0.90, o["relative_density"], o["time_s"]))})
     out["dp3d_400_to_0.90"] = runs
+    out["cli_dp3d_400_to_0.90"] = cli_rows()
     # (b)
     sizes = (1, 2) if quick else (1, 2, 4)
     per = []
@@ -252,5 +337,7 @@ def run(quick: bool = False) -> dict:
         out["copper_n120_to_0.95"] = copper_row()
     out["pair_sum_ends_table_vs_scatter"] = pair_sum_rows(((2, False), (2, True)) if quick else
                                                          ((2, False), (4, False), (2, True)))
+    out["fusion_emitters"] = emitter_rows(((1, False), (1, True), (2, True)) if quick else
+                                          ((1, False), (1, True), (2, False), (2, True), (4, False)))
     out["peak_rss_MB"] = peak_rss_mb()
     return out

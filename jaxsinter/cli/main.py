@@ -9,7 +9,10 @@ from ..errors import ArgumentParser, InputError
 def _enable_x64():
     import jax
 
+    from ..run.compilation_cache import enable_compilation_cache
+
     jax.config.update("jax_enable_x64", True)
+    enable_compilation_cache()
 
 
 def _simulate(args) -> int:
