@@ -136,8 +136,9 @@ def test_block_jacobi_preconditioner_is_symmetric_positive_definite(cu400, bendi
     assert w.min() > 0, w.min() / w.max()
 
 
-@pytest.mark.parametrize("bending", [True, False], ids=["moments", "pm"])
-def test_products_through_the_ends_table_equal_the_scatter(cu400, bending):
+@pytest.mark.parametrize("bending,rotations", [(True, True), (False, True), (False, False)],
+                         ids=["moments", "pm", "no-rotations"])
+def test_products_through_the_ends_table_equal_the_scatter(cu400, bending, rotations):
     """The CG product that sums pair forces by the ends table (neighbour lists of the driver) is the
     one that scatter-adds them, to round-off, on a padded list (padding slots included)."""
     from jaxsinter.run.neighbours import pair_ends
@@ -148,9 +149,9 @@ def test_products_through_the_ends_table_equal_the_scatter(cu400, bending):
     padded = np.concatenate([idx, np.full((2, P // 3), N)], axis=1)  # a third more slots, as padding
     c_pad = rp.build_contacts(*_padded_inputs(cu400, padded), bending)
     ends = jnp.asarray(pair_ends(padded[None], N)[0])
-    X = jnp.asarray(np.random.default_rng(2).normal(size=(6, N)))
-    ref = rp.make_particle_operator(c, N, L, eps, fm, True).apply(X)
-    got = rp.make_particle_operator(c_pad, N, L, rp.regularisation(c_pad, N, 1e-9), fm, True, ends).apply(X)
+    X = jnp.asarray(np.random.default_rng(2).normal(size=(6 if rotations else 3, N)))
+    ref = rp.make_particle_operator(c, N, L, eps, fm, rotations).apply(X)
+    got = rp.make_particle_operator(c_pad, N, L, rp.regularisation(c_pad, N, 1e-9), fm, rotations, ends).apply(X)
     assert float(jnp.abs(got - ref).max()) < 1e-12 * float(jnp.abs(ref).max())
 
 

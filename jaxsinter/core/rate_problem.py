@@ -486,35 +486,59 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
     def damp(g):
         return ct * g + (dcn * dot3(g, n)) * n
 
+    # G^T f and G e written out over the pairs: as f @ l.T (a (3,3) output summed over P) XLA:CPU
+    # hands G^T f to a library dot that took 1.8 ms of a 6.6 ms CG iteration at N = 25 600
+    # (P = 185 000); the six products and one row sum took 1.1 ms there, and six separate sums more
     def cell_of(f):  # G^T f (6,), l already divided by L_ref
-        return voigt_from_matrix_sum(f @ l.T)
+        f0, f1, f2 = f
+        l0, l1, l2 = l
+        return jnp.sum(jnp.stack([f0 * l0, f1 * l1, f2 * l2, f1 * l2 + f2 * l1, f0 * l2 + f2 * l0,
+                                  f0 * l1 + f1 * l0]), axis=1)
 
-    def strain_velocity(e):  # G e (3,P)
-        return sym_from_voigt(e) @ l
+    def strain_velocity(e):  # G e (3,P) = sym(e) l
+        l0, l1, l2 = l
+        return jnp.stack([e[0] * l0 + e[5] * l1 + e[4] * l2, e[5] * l0 + e[1] * l1 + e[3] * l2,
+                          e[4] * l0 + e[3] * l1 + e[2] * l2])
+
+    if ends is not None:
+        # the ends table's slots in [j ends; i ends] as (pair, weight): the j end of a pair takes +f and
+        # the i end -f, so that the force sum gathers f itself (no (3, 2P) copy [f, -f] per product);
+        # the padding slot 2P has weight 0
+        end_pair = jnp.where(ends < P, ends, jnp.where(ends < 2 * P, ends - P, 0))
+        end_sign = jnp.where(ends < P, 1.0, jnp.where(ends < 2 * P, -1.0, 0.0)).astype(n.dtype)
+        end_listed = jnp.abs(end_sign)
+        if moments:  # the neck moment's lever on each end: +m / R_j on j, -m / R_i on i
+            end_lever = end_sign * jnp.where(ends < P, rj[end_pair], ri[end_pair])
+
+    def gather_sum(vals, weights):
+        """(3,N) sum over each particle's ends of vals (3,P) at the end's pair, times its weight (K,N)."""
+        out = 0.0
+        for k in range(ends.shape[0]):  # one (3,N) gather per row of the table, fused with the sum
+            out = out + weights[k] * vals[:, end_pair[k]]
+        return out
 
     def to_particles(vals):
-        """(3,N) sums of per-end values vals (3, 2P) onto their particles ([j ends; i ends])."""
-        if ends is None:
-            return jnp.zeros((3, N), vals.dtype).at[:, ij].add(vals)
-        padded = jnp.concatenate([vals, jnp.zeros((3, 1), vals.dtype)], axis=1)
-        out = padded[:, ends[0]]
-        for k in range(1, ends.shape[0]):  # one (3,N) gather per row of the table, fused with the sum
-            out = out + padded[:, ends[k]]
-        return out
+        """(3,N) sums of per-end values vals (3, 2P) onto their particles ([j ends; i ends]), by scatter-add."""
+        return jnp.zeros((3, N), vals.dtype).at[:, ij].add(vals)
 
     def scatter(f, X_ends=None):
         """(d,N) particle rows of per-contact forces f (3,P) (+ the neck moments of X_ends)."""
-        rows_w = to_particles(jnp.concatenate([f, -f], axis=1))
+        rows_w = to_particles(jnp.concatenate([f, -f], axis=1)) if ends is None else gather_sum(f, end_sign)
         if not rotations:
             return rows_w
         t = -jnp.cross(n, f, axis=0)
-        tj = ti = t
+        m = None
         if X_ends is not None and moments:
             sj, si = X_ends
             om = sj * rj - si * ri
             m = cr * om + (dcw * dot3(om, n)) * n
-            tj, ti = t + m * rj, t - m * ri
-        rows_s = to_particles(jnp.concatenate([tj, ti], axis=1))
+        if ends is not None:
+            rows_s = gather_sum(t, end_listed)
+            if m is not None:
+                rows_s = rows_s + gather_sum(m, end_lever)
+        else:
+            tj, ti = (t, t) if m is None else (t + m * rj, t - m * ri)
+            rows_s = to_particles(jnp.concatenate([tj, ti], axis=1))
         return jnp.concatenate([rows_w, rows_s])
 
     def velocity(X):
