@@ -26,6 +26,7 @@
 """
 from __future__ import annotations
 
+import functools
 import os
 import time
 from pathlib import Path
@@ -193,6 +194,22 @@ def _chunk_inputs(pk: Packing, rotations: bool, ends: bool = False):
     return state, pr, data, pairs
 
 
+def _alternately(calls: dict, repeats: int):
+    """Time zero-argument calls (compiled chunks) run alternately: (first call s, best of ``repeats``
+    warm calls s, last outputs), each a dict by name."""
+    first, best, outs = {}, {}, {}
+    for name, f in calls.items():
+        t = time.perf_counter()
+        jax.block_until_ready(f())
+        first[name] = time.perf_counter() - t
+    for _ in range(repeats):
+        for name, f in calls.items():
+            t = time.perf_counter()
+            outs[name] = jax.block_until_ready(f())
+            best[name] = min(best.get(name, np.inf), time.perf_counter() - t)
+    return first, best, outs
+
+
 def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, repeats: int = 4) -> list:
     """(g): per (tiling k, rotations), the wall of a warm chunk with the ends table over that with the scatter."""
     from ..core import engine
@@ -207,14 +224,9 @@ def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, re
         chunk = jax.jit(engine.make_chunk(StepOptions(rotations=rot, neck_bending=rot, chunk_steps=steps)))
         state, aux, _ = chunk(state, engine.initial_aux(state, with_ends.idx.shape[1], jnp.float64, rot), pr, data,
                               forms["scatter"])
-        best = {}
-        for name, pairs in forms.items():
-            jax.block_until_ready(chunk(state, aux, pr, data, pairs))
-        for _ in range(repeats):
-            for name, pairs in forms.items():
-                t = time.perf_counter()
-                out = jax.block_until_ready(chunk(state, aux, pr, data, pairs))
-                best[name] = min(best.get(name, np.inf), time.perf_counter() - t)
+        calls = {name: functools.partial(chunk, state, aux, pr, data, pairs) for name, pairs in forms.items()}
+        _, best, outs = _alternately(calls, repeats)
+        out = outs["ends_table"]
         rows.append({"N": N, "rotations": rot, "ends_per_particle_K": int(forms["ends_table"].ends.shape[0]),
                      "mean_cg_iterations": float(out[2]["cg_iterations"].mean()),
                      **{f"{name}_ns_per_particle_step": w / (steps * N) * 1e9 for name, w in best.items()},
@@ -241,18 +253,10 @@ def emitter_rows(cases=((1, False), (1, True), (2, False), (2, True)), steps: in
         chunk = engine.make_chunk(StepOptions(rotations=rot, neck_bending=rot, chunk_steps=steps))
         aux = engine.initial_aux(state, pairs.idx.shape[1], jnp.float64, rot)
         jits = {"mlir": jax.jit(chunk), "legacy": jax.jit(chunk, compiler_options={"xla_cpu_use_fusion_emitters": False})}
-        compile_s, best, final = {}, {}, {}
-        for name, f in jits.items():
-            t = time.perf_counter()
-            jax.block_until_ready(f(state, aux, pr, data, pairs))
-            compile_s[name] = time.perf_counter() - t
-        for _ in range(repeats):
-            for name, f in jits.items():
-                t = time.perf_counter()
-                out = jax.block_until_ready(f(state, aux, pr, data, pairs))
-                best[name] = min(best.get(name, np.inf), time.perf_counter() - t)
-                final[name] = np.asarray(out[0].s)
-        ds = final["legacy"] - final["mlir"]
+        calls = {name: functools.partial(f, state, aux, pr, data, pairs) for name, f in jits.items()}
+        compile_s, best, outs = _alternately(calls, repeats)
+        out = outs["mlir"]
+        ds = np.asarray(outs["legacy"][0].s) - np.asarray(out[0].s)
         rows.append({"N": pk.n, "rotations": rot, "steps": steps,
                      "mean_cg_iterations": float(out[2]["cg_iterations"].mean()),
                      **{f"{name}_first_call_s": v for name, v in compile_s.items()},

@@ -6,7 +6,8 @@ import sys
 from ..errors import ArgumentParser, InputError
 
 
-def _enable_x64():
+def _configure_jax():
+    """float64 (the physics needs it) and the compilation cache of the command lines."""
     import jax
 
     from ..run.compilation_cache import enable_compilation_cache
@@ -44,7 +45,7 @@ def _plot(args) -> int:
 def main(argv=None) -> int:
     """Run one command; bad input (any subcommand) ends with one line on stderr and exit status 2."""
     argv = list(sys.argv[1:] if argv is None else argv)
-    _enable_x64()
+    _configure_jax()
     try:
         return _dispatch(argv)
     except (InputError, OSError) as e:  # OSError: a file that cannot be read or written
