@@ -22,11 +22,12 @@ from fitting import model as mdl
 from fitting.measured import MeasuredRun
 from jaxsinter.core.engine import StepOptions
 from jaxsinter.packing.generate import generate_packing
-from jaxsinter.core.params import COPPER, make_params
+from jaxsinter.core.params import COPPER, R_GAS, make_params
 from jaxsinter.core.schedule import isothermal
 from jaxsinter.core.size_distribution import SizeDistribution
 
 T_REF = 1323.0
+T_RUN = 1290.0  # K, the isothermal run (below T_REF, so that Q_b matters)
 LOGD = float(np.log(6e-27))
 OPTS = StepOptions(chunk_steps=100, rotations=False, cg_tol=1e-11)
 NAMES = ("log_delta_ref", "Q_b", "gamma_s", "eta")
@@ -41,7 +42,7 @@ def params(logd=LOGD, eta=0.01, Q_b=COPPER.Q_b, gamma_s=COPPER.gamma_s):
 def tiny():
     """40 particles, a short isothermal run below T_ref (so that Q_b matters); one tangent run."""
     pk = generate_packing(SizeDistribution.uniform(25.0, 35.0), n=40, relative_density=0.64, seed=5)
-    sched = isothermal(1290.0, 12.0)
+    sched = isothermal(T_RUN, 12.0)
     t = np.linspace(0.0, sched.duration_s, 12)
     run = MeasuredRun("tiny", t, np.asarray(sched.temperature(t)), np.zeros(t.size))
     r0, J, res = cal.engine_residuals_and_jacobian(pk, [run], params(), NAMES, OPTS)
@@ -64,12 +65,20 @@ def test_engine_jacobian_delta_q_matches_central_differences_and_theta_surrogate
     rho = r0 + run.relative_density
     assert np.all(np.isfinite(J[:, :3])), J
     assert rho[-1] - rho[0] > 0.005  # the tiny packing densifies
-    for i, n in enumerate(NAMES[:2]):
-        fd = _fd(pk, run, n, 0.01)
+    # isothermal at T_RUN: Q_b enters only through ln Delta_b(T_RUN), so the tangents must obey
+    # d/dQ_b = -(1/T_RUN - 1/T_REF)/R d/d ln Delta_ref exactly (in ENGINE_SCALES units)
+    dlnd_dq = -(1.0 / T_RUN - 1.0 / T_REF) / R_GAS * cal.ENGINE_SCALES["Q_b"]
+    np.testing.assert_allclose(J[1:, 1], dlnd_dq * J[1:, 0], rtol=1e-10)
+    # central differences of the same size in ln Delta_b(T_RUN), 0.01, for both parameters: the
+    # curves are stepped (sampled at fixed times), so a smaller shift measures the steps rather
+    # than the slope (measured: ln Delta_ref shifted by 0.003 is 4.4 % off, by 0.01 1.4 %; Q_b by
+    # h = 0.01, a shift of 0.0023, was 5.7 % off on one install and 1.6 % on another)
+    for i, (n, h) in enumerate(zip(NAMES[:2], (0.01, 0.01 / dlnd_dq))):
+        fd = _fd(pk, run, n, h)
         scale = np.max(np.abs(fd[1:]))
         assert scale > 0
         # 2.5 %: both sides interpolate a stepped curve at fixed times (the tangent's time
-        # correction uses d rho/dt from finite differences along the steps); measured 1.6 %
+        # correction uses d rho/dt from finite differences along the steps); measured 1.4 %
         np.testing.assert_allclose(J[1:, i], fd[1:], atol=0.025 * scale, err_msg=n)
     # the Theta-surrogate built from this very run gives the same Jacobian
     master = mdl.MasterCurve.from_observables(res[0].observables, n_grid=2000)
