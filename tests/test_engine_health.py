@@ -34,7 +34,9 @@ def _run(pk, pr, opts, steps, check=StallCheck(window_steps=100)):
 def test_pure_pm_contacts_stall_and_the_error_names_the_holding_pairs(alumina):
     """Neck moments off: the limiting pairs move ~200x faster than their necks grow (measured
     median 210-290 over the first 600 steps); the run stops within its first 150 steps with a
-    StallError that names pairs and their particles."""
+    StallError that names pairs and their particles. The same run with ``gaps_close_freely``
+    does not stall: the gap of a particle rolling against the regularising drag no longer holds
+    the step (measured: 642 steps, density 0.587 -> 0.608, no stall)."""
     pk, pr = alumina
     with pytest.raises(StallError) as err:
         _run(pk, pr, StepOptions(neck_bending=False, chunk_steps=50), 150)
@@ -42,6 +44,9 @@ def test_pure_pm_contacts_stall_and_the_error_names_the_holding_pairs(alumina):
     assert "stalled" in msg and "neck_bending" in msg
     pairs = [tuple(int(x) for x in m.split(")")[0].split(", ")) for m in msg.split("gap (")[1:] + msg.split("neck (")[1:]]
     assert pairs and all(0 <= a < pk.n and 0 <= b < pk.n and a != b for a, b in pairs), msg
+    res = _run(pk, pr, StepOptions(neck_bending=False, gaps_close_freely=True, chunk_steps=50), 150)
+    rho = res.observables["relative_density"]
+    assert res.n_steps >= 150 and rho[-1] - rho[0] > 0.005, (res.n_steps, rho[[0, -1]])
 
 
 @pytest.mark.slow

@@ -206,6 +206,9 @@ def test_neck_additive_on_a_ramp_is_the_bare_film_heated_1_22_times_faster():
     assert e_add < e_fast < 0
 
 
+ENGINE_STEP_RULE = dict(delta_floor_fraction=0.01, gaps_close_freely=False)
+
+
 @pytest.mark.slow
 def test_coarse_correction_cuts_cg_on_the_20_um_film_on_the_same_path():
     """The 20 um x 20 um study film (seed 7, 3 Ni diameters, constrained "bt" cell, neck moments,
@@ -213,7 +216,10 @@ def test_coarse_correction_cuts_cg_on_the_20_um_film_on_the_same_path():
     cg_tol the coarse correction takes under 0.7 of the CG iterations (measured: seed 0 over 20-30
     steps 545 -> 247 and 555 -> 255; seed 7 over its first 4 steps, where the warm starts are
     poorer, 607 -> 353), and both runs take the same steps to the solver's accuracy (step times to
-    10 cg_tol = 1e-5 relative, measured 7e-7; fractional positions within 1e-6, measured 3e-8)."""
+    10 cg_tol = 1e-5 relative, measured 7e-7; fractional positions within 1e-6, measured 3e-8).
+    Run with the engine's step rule (floor 0.01 R, gaps held like indentations), on which these
+    figures were measured: with the study's longer steps the iterations fall as much (716 -> 322)
+    but one of the 3 873 particles ends 5e-5 apart (most ~1e-8)."""
     from jaxsinter.run.control import StopCondition
     from jaxsinter.run.simulate import simulate_batch
 
@@ -225,7 +231,7 @@ def test_coarse_correction_cuts_cg_on_the_20_um_film_on_the_same_path():
     for b in ((), bins):
         runs[b] = simulate_batch([film], [model.params()], [schedule], [mlcc.film_cell("bt", schedule, model)],
                                  StopCondition(max_steps=6),
-                                 mlcc.study_step_options(chunk_steps=6, coarse_bins=b),
+                                 mlcc.study_step_options(chunk_steps=6, coarse_bins=b, **ENGINE_STEP_RULE),
                                  progress=False)[0]
     plain, coarse = runs[()], runs[bins]
     cg = {k: float(np.mean(r.observables["cg_iterations"])) for k, r in (("plain", plain), ("coarse", coarse))}

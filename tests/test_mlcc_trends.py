@@ -31,6 +31,8 @@ STUDY_STEP = 0.1  # max_delta_fraction of the study
 # Thresholds fixed from the per-seed values printed by this test (README of notebooks/mlcc_results):
 RATE_FACTOR = 2.0  # d(5 K/min) / d(50 K/min) on every seed (measured 2.51 / 2.15 / 2.18: not 3)
 CONVERGENCE_SHARE = 0.25  # |d(step 0.05) - d(step 0.1)| < this x the seed's 5 -> 50 K/min drop
+# the engine's default step rule, which the study's relaxes (jaxsinter.mlcc.model.study_step_options)
+ENGINE_DEFAULT_STEPS = dict(delta_floor_fraction=0.01, gaps_close_freely=False)
 
 
 def _films(thickness):
@@ -40,7 +42,7 @@ def _films(thickness):
             for s in SEEDS]
 
 
-def _run(film, rate, additive, step, cell="bt"):
+def _run(film, rate, additive, step, cell="bt", **options):
     """One film on the 700 -> 1150 degC ramp: discontinuity (fraction) at the end, green, tracked
     during the run, and the final packing."""
     from jaxsinter.mlcc.discontinuity import DiscontinuityTracker, discontinuity
@@ -52,7 +54,7 @@ def _run(film, rate, additive, step, cell="bt"):
     pix = 0.125 * float(film.radii_m.min())
     tracker = DiscontinuityTracker([film], pixel_size_m=pix)
     r = simulate_batch([film], [m.params()], [sc], [mlcc.film_cell(cell, sc, m)], StopCondition(),
-                       mlcc.study_step_options(max_delta_fraction=step),
+                       mlcc.study_step_options(max_delta_fraction=step, **options),
                        on_chunk=tracker)[0]
     final = discontinuity(r.final_packing, "Ni", pixel_size_m=pix)
     return dict(green=discontinuity(film, "Ni", pixel_size_m=pix).discontinuity, disc=final.discontinuity,
@@ -68,7 +70,9 @@ def test_mlcc_trends_over_three_seeds_paired(tmp_path):
     """(a) 5 -> 50 K/min lowers the discontinuity on every seed, by at least RATE_FACTOR;
     (b) 10 vol % sub-grid BT additive lowers it at 5 K/min on every seed;
     (c) halving the step (0.1 -> 0.05) at 50 K/min changes it by less than a quarter of the
-        seed's 5 -> 50 K/min drop (the trend it must resolve; tolerance fixed before measuring);
+        seed's 5 -> 50 K/min drop (the trend it must resolve; tolerance fixed before measuring),
+        and so does the engine's default step rule (indentation floor 0.01 R, approaching gaps held
+        like indentations) instead of the study's, which takes more steps;
     (d) a thicker Ni layer (3 against 2 diameters, the sweep's ``ni_thickness`` axis) has fewer
         discontinuities at 50 K/min on every seed;
     (e) the seed's basic result: the constrained film opens holes beyond its green state, the
@@ -83,9 +87,11 @@ def test_mlcc_trends_over_three_seeds_paired(tmp_path):
     for key, films, rate, add, step in (("50", thin, 50.0, 0.0, STUDY_STEP), ("5", thin, 5.0, 0.0, STUDY_STEP),
                                         ("5 additive", thin, 5.0, 0.1, STUDY_STEP),
                                         ("50 step/2", thin, 50.0, 0.0, 0.5 * STUDY_STEP),
+                                        ("50 default steps", thin, 50.0, 0.0, STUDY_STEP),
                                         ("50 thick", thick, 50.0, 0.0, STUDY_STEP),
                                         ("50 free", thin, 50.0, 0.0, STUDY_STEP)):
-        runs = [_run(p, rate, add, step, "free" if key == "50 free" else "bt") for p in films]
+        options = ENGINE_DEFAULT_STEPS if key == "50 default steps" else {}
+        runs = [_run(p, rate, add, step, "free" if key == "50 free" else "bt", **options) for p in films]
         rows[key] = [r for r, _ in runs]
         finals[key] = [f for _, f in runs]
         print("MLCC", key, json.dumps(rows[key]))
@@ -113,6 +119,14 @@ def test_mlcc_trends_over_three_seeds_paired(tmp_path):
         # (c) convergence of the discontinuity in the step
         "step 0.1 -> 0.05 changes it by < 1/4 of the rate drop": (
             np.all(np.abs(d["50 step/2"] - d["50"]) < CONVERGENCE_SHARE * drop), d["50 step/2"] - d["50"]),
+        # (c') the study's step rule (floor 0.05, gaps free to close) against the engine's default
+        # one (floor 0.01, gaps held like indentations), which takes more steps
+        "the default step rule changes it by < 1/4 of the rate drop": (
+            np.all(np.abs(d["50 default steps"] - d["50"]) < CONVERGENCE_SHARE * drop),
+            d["50 default steps"] - d["50"]),
+        "the study's rule takes fewer steps on every seed": (
+            all(rs["steps"] < rf["steps"] for rs, rf in zip(rows["50"], rows["50 default steps"])),
+            [rf["steps"] / rs["steps"] for rs, rf in zip(rows["50"], rows["50 default steps"])]),
         # (d) Ni layer thickness, paired per seed
         "3 diameters thick has fewer than 2 on every seed": (np.all(d["50 thick"] < d["50"]), d["50 thick"]),
         # (e) constrained against free, paired per seed: the free film closes more than half of the

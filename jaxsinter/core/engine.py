@@ -8,7 +8,11 @@ largest that satisfies all of
 
 * geometry: every contact's indentation, and every approaching non-contact's gap, changes by
   at most ``max_delta_fraction * max(|delta|, delta_floor_fraction * R_f)`` (a receding
-  non-contact cannot form a contact within one step, so it sets no limit), R_f = max(R*, R_rep)
+  non-contact cannot form a contact within one step, so it sets no limit; with
+  ``gaps_close_freely`` an approaching non-contact may close its gap in one step and touch with
+  at most the indentation a contact's first step may reach, ``max_delta_fraction *
+  delta_floor_fraction * R_f``: it carries no force until it touches, so its approach needs no
+  accuracy of its own; on by default in the MLCC study, whose wide films it held), R_f = max(R*, R_rep)
   with R_rep the R* of the packing's volume-weighted mean radius (:func:`step_floor_radius`;
   ``packing_floor=False``: the former criterion, R_f = R*), and no particle moves
   (non-affinely) more than a tenth of the neighbour-list skin;
@@ -90,6 +94,7 @@ class StepOptions(NamedTuple):
     max_delta_fraction: float = 0.05
     delta_floor_fraction: float = 0.01
     packing_floor: bool = True  # delta floor on max(R*, packing's volume-weighted R*), else on R* (docstring)
+    gaps_close_freely: bool = False  # True: an approaching gap may close in one step (MLCC study; docstring)
     cg_tol: float = 1e-6
     cg_maxiter: int = 2000
     cg_fixed_iterations: int = 0  # > 0: exactly this many CG iterations per step (batch-deterministic)
@@ -254,7 +259,8 @@ def make_step(opts: StepOptions):
         # step length from geometry, in Theta
         g = rp.contact_velocity(u, c, L_ref, opts.rotations)
         ddelta = -rp.dot3(g, c.n)
-        pair_limits = geometric_limits(ddelta, c, floor_radius, opts.max_delta_fraction, opts.delta_floor_fraction)
+        pair_limits = geometric_limits(ddelta, c, floor_radius, opts.max_delta_fraction, opts.delta_floor_fraction,
+                                       opts.gaps_close_freely)
         k_pair = jnp.argmin(pair_limits)
         dtheta_pair = pair_limits[k_pair]
         # no particle moves (non-affinely) more than a tenth of the neighbour-list skin per step
@@ -395,10 +401,15 @@ def step_floor_radius(c: rp.Contacts, radii, packing_floor: bool):
     return jnp.maximum(c.R_star, R_rep)
 
 
-def geometric_limits(ddelta, c: rp.Contacts, floor_radius, max_fraction, floor_fraction):
-    """(P,) longest step (in Theta) each pair allows: |d delta| <= max_fraction * max(|delta|,
-    floor_fraction * floor_radius) for contacts and approaching non-contacts (ddelta > 0), inf otherwise."""
+def geometric_limits(ddelta, c: rp.Contacts, floor_radius, max_fraction, floor_fraction, gaps_close_freely=False):
+    """(P,) longest step (in Theta) each pair allows, inf for receding non-contacts: |d delta| <=
+    max_fraction * max(|delta|, floor_fraction * floor_radius) for contacts and approaching
+    non-contacts (ddelta > 0); ``gaps_close_freely``: an approaching non-contact may instead close
+    its gap and touch with an indentation of at most max_fraction * floor_fraction * floor_radius,
+    the bound a contact's first step has."""
     allowed = max_fraction * jnp.maximum(jnp.abs(c.delta), floor_fraction * floor_radius)
+    if gaps_close_freely:
+        allowed = jnp.where(c.active, allowed, -c.delta + max_fraction * floor_fraction * floor_radius)
     rate = jnp.where(c.valid & (c.active | (ddelta > 0)), jnp.abs(ddelta), 0.0)
     safe_rate = jnp.where(rate > 0, rate, 1.0)
     return jnp.where(rate > 0, allowed / safe_rate, jnp.inf)

@@ -340,11 +340,22 @@ def make_film(seed: int = 0, ni_thickness_diameters: float = 3.0, bt_additive: f
 
 
 def study_step_options(**overrides):
-    """``StepOptions`` of the MLCC study (notebooks/mlcc_results): ``max_delta_fraction`` 0.1, neck
-    moments, chunks of 500 steps; keyword overrides of any other field (e.g. ``coarse_bins``)."""
+    """``StepOptions`` of the MLCC study (notebooks/mlcc_results): ``max_delta_fraction`` 0.1,
+    ``delta_floor_fraction`` 0.05, ``gaps_close_freely``, neck moments, chunks of 500 steps;
+    keyword overrides of any other field (e.g. ``coarse_bins``).
+
+    The two step relaxations (the engine's defaults are a floor of 0.01 R and approaching gaps held
+    like indentations): in a wide film nearly every step is held by a neck just formed or a gap
+    about to close (at 20 um, 94 % of the first 150 steps at the floor, 41 % by gaps), and a wider
+    film always has one. The 20 um film's 50 K/min ramp took 1 830 steps instead of about 19 000;
+    on the 4 um films of tests/test_mlcc_trends.py they take 2.8x fewer steps and end with the
+    same discontinuity to a few hundredths of a point (that test asserts < 1/4 of the heating-rate
+    drop against the engine's default rule).
+    """
     from ..core.engine import StepOptions
 
-    return StepOptions(**{"max_delta_fraction": 0.1, "chunk_steps": 500, "neck_bending": True, **overrides})
+    return StepOptions(**{"max_delta_fraction": 0.1, "delta_floor_fraction": 0.05, "gaps_close_freely": True,
+                          "chunk_steps": 500, "neck_bending": True, **overrides})
 
 
 COARSE_BOX_DIAMETERS = 3.0

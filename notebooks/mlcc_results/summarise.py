@@ -16,8 +16,9 @@ import numpy as np
 HERE = os.path.dirname(os.path.abspath(__file__))
 
 
-def load(folder=HERE):
-    runs = [json.load(open(f)) for f in sorted(glob.glob(os.path.join(folder, "s*_r*_*.json")))]
+def load(folder=HERE, prefix=""):
+    """The runs of the 5 um film (prefix ""), or of another size (prefix "L20_": 20 um)."""
+    runs = [json.load(open(f)) for f in sorted(glob.glob(os.path.join(folder, prefix + "s*_r*_*.json")))]
     for r in runs:  # runs made before the sub-grid model had explicit particles
         r["additive_model"] = "none" if r["additive"] == 0 else r.get("additive_model", "particles")
     return runs
@@ -153,3 +154,13 @@ if __name__ == "__main__":
             print(f"seed {r['seed']} additive {r['additive']:g} ({r['additive_model']}): Ni discontinuity {100 * r['discontinuity']:.2f} %, "
                   f"plane uncovered by the whole film (Ni + additive) {100 * u:.2f} %")
     figure(rows, os.path.join(HERE, "discontinuity.png"))
+    # the 20 um x 20 um film (files L20_*), constrained, no additive
+    rows20 = table(load(prefix="L20_"))
+    for r in rows20:
+        print(f"20 um: {r['cell']:5s} {r['rate']:5g} K/min: {100 * r['mean']:.2f} ± {100 * r['std']:.2f} % "
+              f"(seeds {r['seeds']}; green {100 * r['green_mean']:.2f} %; values {[round(100 * v, 2) for v in r['values']]})")
+    by_rate = {r["rate"]: dict(zip(r["seeds"], r["values"])) for r in rows20 if r["cell"] == "bt"}
+    for lo, hi in ((5.0, 50.0),):
+        if lo in by_rate and hi in by_rate:
+            both = sorted(set(by_rate[lo]) & set(by_rate[hi]))
+            print(f"20 um: {lo:g} -> {hi:g} K/min factor per seed {dict((s, round(by_rate[lo][s] / by_rate[hi][s], 2)) for s in both)}")

@@ -1,0 +1,72 @@
+"""What holds the steps of the MLCC study film: per-pair step limits of its first steps (issue 12, item 8).
+
+    python film_step_floor.py LATERAL_UM STEPS [RATE]
+
+The film of run_variant.py (seed 0, constrained "bt" cell, the study's step options, 50 K/min) runs
+STEPS steps; at every step the pair limits of jaxsinter.core.engine.geometric_limits are copied to
+the host (a debug callback; a chunk whose neighbour list is rebuilt is replayed, so some steps
+count more than once) and evaluated as the engine's rule (floor 0.01 R_f, gaps held like
+indentations) would set them. Printed as JSON: the share of steps whose limiting pair sits at the
+floor (floor_held) and is a contact (active), its median delta / R_f, and how much longer the
+mean step would be with other floors (phi*_gain), with gaps free to close (gaprule_*), or if the
+k fastest pairs were let through (rank*_gain; not used). Measured at 20 um, 150 steps: floor_held
+0.94, active 0.59, gaps free with the floor 0.05: 7.9x (README.md of this folder).
+"""
+import sys, json, time
+import jax
+jax.config.update("jax_enable_x64", True)
+import numpy as np
+import jaxsinter.core.engine as eng
+from jaxsinter.mlcc import model as mlcc
+from jaxsinter.run.control import StopCondition
+from jaxsinter.run.simulate import simulate_batch
+
+L = float(sys.argv[1]); nsteps = int(sys.argv[2]); rate = float(sys.argv[3]) if len(sys.argv) > 3 else 50.0
+recs = []
+orig = eng.geometric_limits
+def host(ddelta, delta, valid, active, R):
+    ddelta, delta, valid, active, R = map(np.asarray, (ddelta, delta, valid, active, R))
+    out = {}
+    rate_ = np.where(valid & (active | (ddelta > 0)), np.abs(ddelta), 0.0)
+    sel = rate_ > 0
+    for phi in (0.01, 0.02, 0.05, 0.1):
+        allowed = 0.1 * np.maximum(np.abs(delta), phi * R)
+        lim = np.sort(allowed[sel] / rate_[sel])
+        out[phi] = lim[:20]
+    for phi in (0.01, 0.02, 0.05):
+        allowed = 0.1 * np.maximum(np.abs(delta), phi * R)
+        allowed = np.where(active, allowed, -delta + 0.1 * phi * R)  # a gap may close, overshoot f phi R
+        lim = np.sort(allowed[sel] / rate_[sel])
+        out[("gap", phi)] = lim[:20]
+    lim = 0.1 * np.maximum(np.abs(delta), 0.01 * R)[sel] / rate_[sel]
+    k = np.argmin(lim)
+    Rs = R[sel] if np.ndim(R) else np.full(sel.sum(), R)
+    out["floor_held"] = bool(np.abs(delta[sel][k]) < 0.01 * Rs[k])
+    out["active"] = bool(active[sel][k])
+    out["delta_over_R"] = float(delta[sel][k] / Rs[k])
+    recs.append(out)
+def wrapped(ddelta, c, floor_radius, f, phi, *rule):
+    R = jax.numpy.broadcast_to(floor_radius, c.delta.shape)
+    jax.debug.callback(host, ddelta, c.delta, c.valid, c.active, R)
+    return orig(ddelta, c, floor_radius, f, phi, *rule)
+eng.geometric_limits = wrapped
+film = mlcc.make_film(seed=0, lateral_size_um=L)
+model, schedule = mlcc.MLCCModel(), mlcc.mlcc_schedule(rate)
+t0 = time.time()
+simulate_batch([film], [model.params()], [schedule], [mlcc.film_cell("bt", schedule, model)],
+               StopCondition(max_steps=nsteps), mlcc.study_step_options(chunk_steps=nsteps, delta_floor_fraction=0.01, gaps_close_freely=False), progress=False)
+base = np.array([r[0.01][0] for r in recs])
+res = dict(L=L, N=film.n, steps=len(recs), wall=time.time() - t0,
+           floor_held=float(np.mean([r["floor_held"] for r in recs])),
+           active=float(np.mean([r["active"] for r in recs])),
+           delta_over_R_median=float(np.median([r["delta_over_R"] for r in recs])))
+for phi in (0.01, 0.02, 0.05, 0.1):
+    m = np.array([r[phi][0] for r in recs])
+    res[f"phi{phi}_gain"] = float(np.mean(m) / np.mean(base))
+for phi in (0.01, 0.02, 0.05):
+    m = np.array([r[("gap", phi)][0] for r in recs])
+    res[f"gaprule_phi{phi}_gain"] = float(np.mean(m) / np.mean(base))
+for k in (1, 4, 9, 19):
+    m = np.array([r[0.01][min(k, len(r[0.01]) - 1)] for r in recs])
+    res[f"rank{k+1}_gain"] = float(np.mean(m) / np.mean(base))
+print(json.dumps(res))
