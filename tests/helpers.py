@@ -5,7 +5,12 @@ from pathlib import Path
 
 import numpy as np
 
+from jaxsinter.core.engine import StepOptions
 from jaxsinter.core.particles import Packing
+
+# the engine's default step rule, which jaxsinter.mlcc.model.study_step_options relaxes (MLCC tests
+# compare against it or keep the path their tolerances were measured on)
+ENGINE_STEP_RULE = {k: getattr(StepOptions(), k) for k in ("delta_floor_fraction", "gaps_close_freely")}
 
 # dp3D's 400-particle copper example, copied into the repository (data_reference/dp3d_cu400/README.md)
 DP3D_CU400 = Path(__file__).resolve().parents[1] / "data_reference" / "dp3d_cu400"

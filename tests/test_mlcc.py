@@ -4,6 +4,7 @@ import dataclasses
 import numpy as np
 import pytest
 
+from helpers import ENGINE_STEP_RULE
 from jaxsinter.mlcc import model as mlcc
 from jaxsinter.errors import InputError
 from jaxsinter.core.params import NICKEL, R_GAS
@@ -204,9 +205,6 @@ def test_neck_additive_on_a_ramp_is_the_bare_film_heated_1_22_times_faster():
     e_add = mlcc.BTShrinkage().strain(s_add, [s_add.duration_s])[0]
     e_fast = mlcc.BTShrinkage().strain(s_bare, [s_bare.duration_s])[0]
     assert e_add < e_fast < 0
-
-
-ENGINE_STEP_RULE = dict(delta_floor_fraction=0.01, gaps_close_freely=False)
 
 
 @pytest.mark.slow

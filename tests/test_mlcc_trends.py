@@ -22,6 +22,7 @@ import json
 import numpy as np
 import pytest
 
+from helpers import ENGINE_STEP_RULE
 from jaxsinter.mlcc import model as mlcc
 
 SEEDS = (0, 1, 2)
@@ -31,8 +32,6 @@ STUDY_STEP = 0.1  # max_delta_fraction of the study
 # Thresholds fixed from the per-seed values printed by this test (README of notebooks/mlcc_results):
 RATE_FACTOR = 2.0  # d(5 K/min) / d(50 K/min) on every seed (measured 2.51 / 2.15 / 2.18: not 3)
 CONVERGENCE_SHARE = 0.25  # |d(step 0.05) - d(step 0.1)| < this x the seed's 5 -> 50 K/min drop
-# the engine's default step rule, which the study's relaxes (jaxsinter.mlcc.model.study_step_options)
-ENGINE_DEFAULT_STEPS = dict(delta_floor_fraction=0.01, gaps_close_freely=False)
 
 
 def _films(thickness):
@@ -90,7 +89,7 @@ def test_mlcc_trends_over_three_seeds_paired(tmp_path):
                                         ("50 default steps", thin, 50.0, 0.0, STUDY_STEP),
                                         ("50 thick", thick, 50.0, 0.0, STUDY_STEP),
                                         ("50 free", thin, 50.0, 0.0, STUDY_STEP)):
-        options = ENGINE_DEFAULT_STEPS if key == "50 default steps" else {}
+        options = ENGINE_STEP_RULE if key == "50 default steps" else {}
         runs = [_run(p, rate, add, step, "free" if key == "50 free" else "bt", **options) for p in films]
         rows[key] = [r for r, _ in runs]
         finals[key] = [f for _, f in runs]

@@ -24,27 +24,31 @@ from jaxsinter.run.simulate import simulate_batch
 L = float(sys.argv[1]); nsteps = int(sys.argv[2]); rate = float(sys.argv[3]) if len(sys.argv) > 3 else 50.0
 recs = []
 orig = eng.geometric_limits
+F = 0.1  # the study's max_delta_fraction
+
+
+def limits(delta, rate, active, R, phi, gaps_free):
+    """Sorted per-pair step limits of jaxsinter.core.engine.geometric_limits, in numpy, for a floor phi."""
+    allowed = F * np.maximum(np.abs(delta), phi * R)
+    if gaps_free:
+        allowed = np.where(active, allowed, -delta + F * phi * R)
+    return np.sort(allowed / rate)
+
+
 def host(ddelta, delta, valid, active, R):
     ddelta, delta, valid, active, R = map(np.asarray, (ddelta, delta, valid, active, R))
-    out = {}
     rate_ = np.where(valid & (active | (ddelta > 0)), np.abs(ddelta), 0.0)
     sel = rate_ > 0
-    for phi in (0.01, 0.02, 0.05, 0.1):
-        allowed = 0.1 * np.maximum(np.abs(delta), phi * R)
-        lim = np.sort(allowed[sel] / rate_[sel])
-        out[phi] = lim[:20]
-    for phi in (0.01, 0.02, 0.05):
-        allowed = 0.1 * np.maximum(np.abs(delta), phi * R)
-        allowed = np.where(active, allowed, -delta + 0.1 * phi * R)  # a gap may close, overshoot f phi R
-        lim = np.sort(allowed[sel] / rate_[sel])
-        out[("gap", phi)] = lim[:20]
-    lim = 0.1 * np.maximum(np.abs(delta), 0.01 * R)[sel] / rate_[sel]
-    k = np.argmin(lim)
-    Rs = R[sel] if np.ndim(R) else np.full(sel.sum(), R)
-    out["floor_held"] = bool(np.abs(delta[sel][k]) < 0.01 * Rs[k])
-    out["active"] = bool(active[sel][k])
-    out["delta_over_R"] = float(delta[sel][k] / Rs[k])
+    delta, rate_, active, R = delta[sel], rate_[sel], active[sel], R[sel]
+    out = {phi: limits(delta, rate_, active, R, phi, False)[:20] for phi in (0.01, 0.02, 0.05, 0.1)}
+    out.update({("gap", phi): limits(delta, rate_, active, R, phi, True)[:20] for phi in (0.01, 0.02, 0.05)})
+    k = np.argmin(F * np.maximum(np.abs(delta), 0.01 * R) / rate_)
+    out["floor_held"] = bool(np.abs(delta[k]) < 0.01 * R[k])
+    out["active"] = bool(active[k])
+    out["delta_over_R"] = float(delta[k] / R[k])
     recs.append(out)
+
+
 def wrapped(ddelta, c, floor_radius, f, phi, *rule):
     R = jax.numpy.broadcast_to(floor_radius, c.delta.shape)
     jax.debug.callback(host, ddelta, c.delta, c.valid, c.active, R)

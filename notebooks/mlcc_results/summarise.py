@@ -160,7 +160,6 @@ if __name__ == "__main__":
         print(f"20 um: {r['cell']:5s} {r['rate']:5g} K/min: {100 * r['mean']:.2f} ± {100 * r['std']:.2f} % "
               f"(seeds {r['seeds']}; green {100 * r['green_mean']:.2f} %; values {[round(100 * v, 2) for v in r['values']]})")
     by_rate = {r["rate"]: dict(zip(r["seeds"], r["values"])) for r in rows20 if r["cell"] == "bt"}
-    for lo, hi in ((5.0, 50.0),):
-        if lo in by_rate and hi in by_rate:
-            both = sorted(set(by_rate[lo]) & set(by_rate[hi]))
-            print(f"20 um: {lo:g} -> {hi:g} K/min factor per seed {dict((s, round(by_rate[lo][s] / by_rate[hi][s], 2)) for s in both)}")
+    if 5.0 in by_rate and 50.0 in by_rate:
+        lo, hi = by_rate[5.0], by_rate[50.0]
+        print(f"20 um: 5 -> 50 K/min factor per seed {dict((s, round(lo[s] / hi[s], 2)) for s in sorted(set(lo) & set(hi)))}")
