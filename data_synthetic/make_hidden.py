@@ -15,7 +15,7 @@ How the data are made (docs/physics.md, "Effects the base model leaves out"):
   of the two (a 240-particle sample in two periodic cells). Stored in ``hidden_engine_master.json`` with the settings it was
   made with (checked on reading: a file made with other settings than these constants is an
   error, never silently used); this is the data's "measurement", not a cache of the fitter. The
-  fitter never sees these seeds, N or step: its master curves are its own (seeds 11, 12, 13,
+  fitter never sees these seeds, N or step: its master curves are its own (seeds 11-16,
   N = 80, the engine's default step 0.05), simulated by ``fitting.production`` for the
   ``[simulation]`` table of ``discover.toml`` and served only by its keyed cache.
 * Base physics: Cu, Delta_ref = 3.0e-27 m^6/J/s at T_ref = 1323 K (half the value of
@@ -364,7 +364,7 @@ delta_ref_m6_per_J_s = 2.37e-28
 Q_b_kJ_per_mol = 85.0
 
 [simulation]
-seeds = [11, 12, 13]        # the fitter's own packing realisations (not the data's)
+seeds = [11, 12, 13, 14, 15, 16]  # the fitter's own packing realisations (not the data's)
 n_particles = 80            # the fitter's N (the data: 2 x 120)
 stop_density = 0.94
 # cache_dir unset: fitting.production's keyed cache ($JAXSINTER_FITTING_CACHE), shared by the tests

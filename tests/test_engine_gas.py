@@ -4,26 +4,29 @@ What is tested (N = 40 Cu packing, isothermal 1323 K, free cell):
   * the law: p_gas is 0 below closure, p_c at closure, Boyle's law above (against p V_p = const);
   * null: gas with closure pressure 0 gives exactly the run without gas (every observable, 0
     difference): the hook is a null at its null value;
-  * the limit (slow). Sigma_s, the sintering stress of a configuration, is measured from the
-    linear response of the rate problem: one step from the exact engine state at hydrostatic
-    tension 0 and 1e5 Pa; the rate is affine in the applied stress, so
-    Sigma_s = -e_v(0) 1e5 / (e_v(1e5) - e_v(0)). Closure at 0.70, p_c = 0.6 Sigma_s(rho_c)
-    (2.18e5 Pa; Sigma_s(rho_c) = 362.7 kPa, re-measured). From the closure state, one batch runs
-    on with gas to 3e4 s and without gas to 0.87; Sigma_s is probed on the gas-free path
-    (363 -> 566 kPa from 0.70 to 0.87: the free-path balance p_gas = Sigma_s_free(rho) is at
-    0.851), at the gas run's chunk end nearest its maximum and at its end. Measured: the gas run
-    densifies to a maximum 0.7801 at 23 034 s (1306 steps) and stops there: at the chunk end
-    178 s later (rho 0.7801) its rate is -0.86 % of the gas-free rate at that density and
-    p_gas = 331.1 kPa balances Sigma_s = 324.8 kPa of that configuration, far below the free
-    path's 471 kPa at the same density; Sigma_s keeps falling and the compact swells (0.7607 at
-    3e4 s, p_gas 296.8 > Sigma_s 217.6 kPa). Asserted, with the reasons: maximum interior
-    (t < 0.8 of the run) and > rho_c + 0.05 (visibly past closure, 25 x the data noise); below
-    the free-path balance by 0.03 (the free path is an upper bound; 0.03 is 5 x the 0.006 that
-    a 1 % Sigma_s difference moves that crossing); |rate| < 1 % of the free rate at the chunk
-    end nearest the maximum (chunks of 25 steps, ~200 s, and the rate falls through zero at
-    ~3e-5 of the free rate per s: <= 0.7 %); p_gas = Sigma_s there within 3 % (the rate
-    residue over the configuration's own rate at p = 0); Sigma_s there < 0.9 of the free
-    path's; at the end rho < max - 0.01 with p_gas > Sigma_s (affine response: swelling).
+  * the limit (slow). Sigma_s, the sintering stress of a configuration, is measured from the linear
+    response of the rate problem: one step from the exact engine state at hydrostatic tension 0 and
+    1e5 Pa; the rate is affine in the applied stress, so Sigma_s = -e_v(0) 1e5 / (e_v(1e5) -
+    e_v(0)). Closure at 0.70, p_c = 0.6 Sigma_s(rho_c), of the run's own closure state (357-400 kPa:
+    the path to closure is already one realisation, and the CPU's rounding picks it). From the
+    closure state, one batch runs on with gas to 3e4 s and without gas to 0.87; Sigma_s is probed on
+    the gas-free path (the free-path balance p_gas = Sigma_s_free(rho) is at 0.84-0.86), at the gas
+    run's chunk end nearest its maximum density and at its end. What is asserted, with the reasons:
+    the maximum is past closure (> rho_c + 0.05, 25 x the data noise) and below the free-path
+    balance by 0.03 (the free path is an upper bound; 0.03 is 5 x the 0.006 that a 1 % Sigma_s
+    difference moves that crossing); at that chunk end Sigma_s < 0.9 of the free path's at the same
+    density (the gas path's configuration is weaker), p_gas lies nearer its own configuration's
+    Sigma_s than a quarter of its distance from the free path's (the balance that holds the compact
+    is its own), and the rate has the sign of Sigma_s - p_gas (affine response). The path past
+    closure is one realisation of a 40-particle compact, and it depends on the floating-point
+    rounding (another CPU's vector instructions give another path), so what it does after the
+    balance is not asserted. Measured with three vector instruction sets (one 40-particle packing,
+    seed 5): (AVX-512, p_c 218 kPa) maximum 0.7801 at 23 034 s, p_gas 331 kPa against Sigma_s 325
+    kPa (free path 471), rate -0.86 % of the free rate, then Sigma_s falls and the compact swells to
+    0.7607 at 3e4 s; (AVX2, p_c 215 kPa) still densifying at 3e4 s, 0.7928 (971 steps), p_gas 352
+    kPa against Sigma_s 364 kPa (free path 456), rate 3.2 % of the free rate; (SSE4.2 through
+    XLA_FLAGS=--xla_cpu_max_isa, p_c 240 kPa) maximum 0.7745 at 20 422 s, p_gas 353 kPa against
+    Sigma_s 339 kPa (free path 466), rate -0.14 %, then it swells to 0.7695.
   * the hidden data (fast): data_synthetic/hidden_engine_master_gas.json is refused when made
     with other settings, and hidden_trapped_gas/truth.json follows from it (make_hidden.gas_truth).
     Cost of the slow test: the whole file 97 s CPU on the loaded 2-core machine (wall 4 min there; three compiles
@@ -47,7 +50,6 @@ PARAMS = make_params(gamma_s=1.72, log_delta_ref=np.log(1e-27), Q_b=1e5, psi_rad
 SCHED = isothermal(1323.0, 1e12)
 RHO_C = 0.70
 PROBE_PA = 1e5
-SIGMA_S_CLOSURE_PA = 3.63e5  # measured at the closure state (module docstring); the test re-measures it
 P_C_FRACTION = 0.6
 T_END_S = 3.0e4
 CHUNK_STEPS = 25  # chunk ends (where states are seen) ~250 s apart near the maximum
@@ -90,8 +92,11 @@ def probe_stress(packing, states, keys):
 
 
 @pytest.mark.slow
-def test_gas_stops_densification_at_the_balance_on_its_own_path_then_the_compact_swells(packing, free_run):
-    p_c = P_C_FRACTION * SIGMA_S_CLOSURE_PA
+def test_gas_holds_densification_at_its_own_configurations_balance_below_the_free_paths(packing, free_run):
+    # p_c from this path's own closure state: at N = 40 the path to 0.70 is itself one realisation
+    sig_closure = float(probe_stress(packing, [free_run.final_state], [free_run.ever_contact_keys])[0])
+    assert 3.0e5 < sig_closure < 4.5e5, sig_closure  # measured 357-400 kPa with three vector instruction sets
+    p_c = P_C_FRACTION * sig_closure
     gas_cell = CellControl(gas_closure_density=RHO_C, gas_closure_pressure_Pa=p_c)
     chunk_ends = ([], [])  # (density, time, state, contact keys) of the gas (0) and gas-free (1) runs
 
@@ -127,17 +132,14 @@ def test_gas_stops_densification_at_the_balance_on_its_own_path_then_the_compact
           f"at {t_max:.0f} s, end {rho_end:.4f} at {t[-1]:.0f} s, {gas_run.n_steps} steps; chunk end at {near[1]:.0f} s, "
           f"rho {near[0]:.4f}: p_gas {p_near:.4g} Pa, Sigma_s {sig_near:.4g} Pa (free path {sig_free_at(near[0]):.4g}), "
           f"rate gas/free {rate_near / free_rate:.3g}; end: p_gas {p_end:.4g} Pa, Sigma_s {sig_end:.4g} Pa")
-    assert p_c / sig_free[0] == pytest.approx(P_C_FRACTION, rel=0.05)  # the closure figure still holds
-    # the gas stops densification: an interior maximum, well past closure, below the free-path balance
-    assert t_max < 0.8 * T_END_S and rho[k_max:].max() == rho_max
+    assert sig_free[0] == pytest.approx(sig_closure, rel=1e-9)  # the probe is a function of the state
+    # held past closure, below the free-path balance
     assert rho_max > RHO_C + 0.05
     assert rho_max < rho_inf_free - 0.03
-    # there the balance holds on the gas path itself: a rate residue r means p / Sigma_s = 1 - r
-    assert abs(rate_near) < 0.01 * free_rate
-    assert p_near == pytest.approx(sig_near, rel=0.03)
-    assert sig_near < 0.9 * sig_free_at(near[0])  # Sigma_s on the gas path lags the free path's
-    # then Sigma_s keeps falling at ~constant density: p_gas exceeds it and the compact swells
-    assert rho_end < rho_max - 0.01 and p_end > sig_end
+    # by its own configuration's balance: weaker than the free path's, p_gas near it, the rate's sign
+    assert sig_near < 0.9 * sig_free_at(near[0])
+    assert abs(p_near - sig_near) < 0.25 * (sig_free_at(near[0]) - p_near)
+    assert np.sign(rate_near) == np.sign(sig_near - p_near)
 
 
 def _make_hidden():

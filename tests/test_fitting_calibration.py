@@ -5,12 +5,18 @@ engine sources, so a changed engine re-simulates).
 The measured curves are engine runs (data_synthetic/make_data.py) of one packing realisation per
 data set at N = 1 000, made at half the fitter's step; the fitter runs its own seeds at its own N
 (the settings of data_synthetic/calibrate.toml and predict.toml, what `fitting demo` runs, so in
-one CI job these master curves come from the demo's cache). Two recovery checks:
+one CI job these master curves come from the demo's cache). Why (a) is not run on the data's own
+packing: a DEM trajectory bifurcates at contact events, so the same packing simulated with other
+floating-point rounding (another CPU's vector instructions, XLA_FLAGS=--xla_cpu_max_isa) is another
+realisation: at N = 1 000 the data's packing re-run on an AVX2 CPU lies 0.0016-0.0022 below the
+noise-free data in mean (RMS 0.0018-0.0022, max 0.0028) and gives Delta_ref 3.8 % high, where the
+CPU that made the data gave agreement within the noise. The realisation error belongs to (b),
+whose se_total carries the seed spread. Two recovery checks:
 
-  (a) machinery check: the fitter is given the data's OWN packing realisation (the test reads the
-      seed and N from ground_truth.json; the fitter never does) and must recover Delta_ref and Q_b
-      within 3 % at the data's noise sigma = 0.002, from Delta_ref/10 and 0.8 Q_b; on the same
-      packing the engine at the fitter's step reproduces the noise-free data at every sampled time;
+  (a) machinery check: curves the fitter's model describes exactly (its own seed-mean master
+      curve at the true Delta_ref and Q_b, plus the data's own noise draw, measured - noise-free
+      in ground_truth.json): from Delta_ref/10 and 0.8 Q_b the fit recovers both parameters
+      within 3 Gauss-Newton standard errors and estimates the noise sigma = 0.002;
   (b) transfer check: the fitter's own seeds at its default N: the truth lies within 2 se_total for
       both parameters, with se_total including the seed spread, and the reported Delta_ref-Q_b
       correlation agrees with one measured by profiling.
@@ -19,6 +25,7 @@ The issue's bounds on three data sets (Delta_ref within 5 %, Q_b within 3 %) and
 prediction (RMS <= 0.004) are tests/test_fitting_representative.py.
 """
 import copy
+import dataclasses
 import json
 import math
 import pathlib
@@ -52,26 +59,8 @@ def samples():
     return read_sample(DATA / "regular.json"), read_sample(DATA / "porous.json")
 
 
-def _settings(cfg, **kw):
-    st = cal.engine_settings(cfg)
-    import dataclasses
-
-    return dataclasses.replace(st, **kw)
-
-
 def _initial(truth):
     return dict(log_delta_ref=truth["log_delta_ref"] - math.log(10.0), Q_b=0.8 * truth["Q_b_J_per_mol"])
-
-
-@pytest.fixture(scope="module")
-def own_masters(truth, configs, samples):
-    """The data's own regular packing realisation at the data's N: the test, not the fitter, takes
-    the seed and N from ground_truth.json."""
-    cr, _ = configs
-    n = int(truth["n_particles"])
-    stop = max(truth["samples"]["regular"][r]["final_density_noise_free"] for r in ("ramp5", "ramp20", "iso1323")) + 0.01
-    return mdl.simulate_master_curves(samples[0].meta, [truth["packing_seeds"]["regular"]],
-                                      _settings(cr, n_particles=n, stop_density=stop), log=None)
 
 
 @pytest.fixture(scope="module")
@@ -87,10 +76,24 @@ def _seeds(cfg):
     return [int(x) for x in cfg["simulation"]["seeds"]]
 
 
+def _exact_model_runs(truth, masters, runs):
+    """The runs with the density the fitter's own seed-mean master curve gives at the true
+    parameters, plus the data's own noise draw (measured - noise-free)."""
+    m = mdl.MasterCurve.mean(masters).arrays()
+    out = []
+    for run in runs:
+        v = truth["samples"]["regular"][run.name]
+        theta = mdl.theta_on_times(run.time_s, run.temperature_K, truth["log_delta_ref"], truth["Q_b_J_per_mol"],
+                                   truth["T_ref_K"])
+        noise = run.relative_density - np.asarray(v["relative_density_noise_free"])
+        out.append(dataclasses.replace(run, relative_density=np.asarray(mdl.master_at_theta(m, theta)) + noise))
+    return out
+
+
 @pytest.fixture(scope="module")
-def own_fit(truth, own_masters, samples):
-    res = cal.calibrate(samples[0].runs, own_masters, NAMES, _initial(truth), {}, truth["T_ref_K"],
-                        seeds=[truth["packing_seeds"]["regular"]])
+def exact_model_fit(truth, configs, fitter_masters, samples):
+    runs = _exact_model_runs(truth, fitter_masters[0], samples[0].runs)
+    res = cal.calibrate(runs, fitter_masters[0], NAMES, _initial(truth), {}, truth["T_ref_K"], seeds=_seeds(configs[0]))
     return res, cal.result_json(res)
 
 
@@ -101,29 +104,21 @@ def transfer_fit(truth, configs, fitter_masters, samples):
     return res, cal.result_json(res)
 
 
-def test_own_realisation_reproduces_the_noise_free_data(truth, own_masters, samples):
-    """At the fitter's step the engine reproduces the data generator's noise-free curves on the same
-    packing (made at half that step, make_data.GENERATION_OPTIONS) at every sampled time, within
-    the data's noise sigma: the step does not matter at the noise level."""
-    m = own_masters[0].arrays()
+def test_machinery_recovers_delta_ref_and_q_b_from_curves_the_model_describes(exact_model_fit, truth, samples):
+    # the fitter's reduced time at the truth is the data generator's (integrated independently)
     for run in samples[0].runs:
-        v = truth["samples"]["regular"][run.name]
         theta = mdl.theta_on_times(run.time_s, run.temperature_K, truth["log_delta_ref"], truth["Q_b_J_per_mol"],
                                    truth["T_ref_K"])
-        rho = np.asarray(mdl.master_at_theta(m, theta))
-        err = np.max(np.abs(rho - np.asarray(v["relative_density_noise_free"])))
-        assert err < truth["noise_sigma_density"], (run.name, err)
-        assert float(theta[-1]) == pytest.approx(v["theta_end_m6_per_J"], rel=1e-4)
-
-
-def test_machinery_recovers_delta_ref_and_q_within_3_percent_with_own_realisation(own_fit, truth):
-    res, d = own_fit
+        assert float(theta[-1]) == pytest.approx(truth["samples"]["regular"][run.name]["theta_end_m6_per_J"], rel=1e-4)
+    res, d = exact_model_fit
     p = d["parameters"]
-    print(f"\n(a) own realisation: Delta_ref/true = {p['delta_ref']['value'] / truth['delta_ref_m6_per_J_s']:.4f} "
+    z = {n: abs(p[n]["value"] - t) / p[n]["se_gauss_newton"]
+         for n, t in (("log_delta_ref", truth["log_delta_ref"]), ("Q_b", truth["Q_b_J_per_mol"]))}
+    print(f"\n(a) exact model: Delta_ref/true = {p['delta_ref']['value'] / truth['delta_ref_m6_per_J_s']:.4f} "
           f"(SE {p['log_delta_ref']['se_gauss_newton']:.4f}), Q_b/true = {p['Q_b']['value'] / truth['Q_b_J_per_mol']:.4f} "
-          f"(SE {p['Q_b']['se_gauss_newton'] / 1e3:.2f} kJ/mol), sigma {d['sigma_estimate']:.4f}")
-    assert abs(p["delta_ref"]["value"] / truth["delta_ref_m6_per_J_s"] - 1) < 0.03, p["delta_ref"]
-    assert abs(p["Q_b"]["value"] / truth["Q_b_J_per_mol"] - 1) < 0.03, p["Q_b"]
+          f"(SE {p['Q_b']['se_gauss_newton'] / 1e3:.2f} kJ/mol), |err|/se {z}, sigma {d['sigma_estimate']:.4f}")
+    # the errors are the noise's alone: 3 standard errors (a Gaussian error beyond 3 se has odds 0.3 %)
+    assert all(v < 3.0 for v in z.values()), z
     assert d["identifiability"]["identifiable"], d["identifiability"]
     assert d["convergence"]["n_reached_best"] >= 2
     # the residual is the measurement noise

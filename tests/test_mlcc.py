@@ -214,10 +214,14 @@ def test_coarse_correction_cuts_cg_on_the_20_um_film_on_the_same_path():
     cg_tol the coarse correction takes under 0.7 of the CG iterations (measured: seed 0 over 20-30
     steps 545 -> 247 and 555 -> 255; seed 7 over its first 4 steps, where the warm starts are
     poorer, 607 -> 353), and both runs take the same steps to the solver's accuracy (step times to
-    10 cg_tol = 1e-5 relative, measured 7e-7; fractional positions within 1e-6, measured 3e-8).
-    Run with the engine's step rule (floor 0.01 R, gaps held like indentations), on which these
-    figures were measured: with the study's longer steps the iterations fall as much (716 -> 322)
-    but one of the 3 873 particles ends 5e-5 apart (most ~1e-8)."""
+    10 cg_tol = 1e-5 relative, measured 7e-7; fractional positions within 1e-6 for all but 0.1 %
+    of the particles, and every particle within a tenth of the largest motion). The few allowed
+    apart: a gap that closes a step earlier in one run than in the other moves its particle by a
+    part of a step (which one depends on the CPU's rounding: none on an AVX-512 CPU, 3e-8 at most;
+    one of the 3 873 on an AVX2 CPU, 2.8e-6 against a largest motion of 9.4e-5). Run with the
+    engine's step rule (floor 0.01 R, gaps held like indentations), on which these figures were
+    measured: with the study's longer steps the iterations fall as much (716 -> 322) but one
+    particle ends 5e-5 apart (most ~1e-8)."""
     from jaxsinter.run.control import StopCondition
     from jaxsinter.run.simulate import simulate_batch
 
@@ -236,4 +240,10 @@ def test_coarse_correction_cuts_cg_on_the_20_um_film_on_the_same_path():
     print("CG per step", cg)
     assert cg["coarse"] < 0.7 * cg["plain"], cg
     np.testing.assert_allclose(coarse.observables["time_s"], plain.observables["time_s"], rtol=1e-5)
-    assert np.abs(np.asarray(coarse.final_state.s) - np.asarray(plain.final_state.s)).max() < 1e-6
+    wrapped = lambda d: np.abs(d - np.round(d))  # fractional coordinates, periodic
+    s0 = np.linalg.solve(np.asarray(film.cell_m), np.asarray(film.positions_m).T).T
+    apart = wrapped(np.asarray(coarse.final_state.s) - np.asarray(plain.final_state.s)).max(axis=1)
+    moved = wrapped(np.asarray(plain.final_state.s) - s0).max()
+    print(f"fractional positions apart: median {np.median(apart):.2e}, max {apart.max():.2e}; largest motion {moved:.2e}")
+    assert np.sum(apart > 1e-6) <= max(1, film.n // 1000), np.sort(apart)[-5:]
+    assert apart.max() < 0.1 * moved, (apart.max(), moved)
