@@ -76,6 +76,12 @@ def _seeds(cfg):
     return [int(x) for x in cfg["simulation"]["seeds"]]
 
 
+def _true_theta(truth, run):
+    """Reduced time (m^6/J) of a run at the true Delta_ref and Q_b."""
+    return mdl.theta_on_times(run.time_s, run.temperature_K, truth["log_delta_ref"], truth["Q_b_J_per_mol"],
+                              truth["T_ref_K"])
+
+
 def _exact_model_runs(truth, masters, runs):
     """The runs with the density the fitter's own seed-mean master curve gives at the true
     parameters, plus the data's own noise draw (measured - noise-free)."""
@@ -83,8 +89,7 @@ def _exact_model_runs(truth, masters, runs):
     out = []
     for run in runs:
         v = truth["samples"]["regular"][run.name]
-        theta = mdl.theta_on_times(run.time_s, run.temperature_K, truth["log_delta_ref"], truth["Q_b_J_per_mol"],
-                                   truth["T_ref_K"])
+        theta = _true_theta(truth, run)
         noise = run.relative_density - np.asarray(v["relative_density_noise_free"])
         out.append(dataclasses.replace(run, relative_density=np.asarray(mdl.master_at_theta(m, theta)) + noise))
     return out
@@ -107,8 +112,7 @@ def transfer_fit(truth, configs, fitter_masters, samples):
 def test_machinery_recovers_delta_ref_and_q_b_from_curves_the_model_describes(exact_model_fit, truth, samples):
     # the fitter's reduced time at the truth is the data generator's (integrated independently)
     for run in samples[0].runs:
-        theta = mdl.theta_on_times(run.time_s, run.temperature_K, truth["log_delta_ref"], truth["Q_b_J_per_mol"],
-                                   truth["T_ref_K"])
+        theta = _true_theta(truth, run)
         assert float(theta[-1]) == pytest.approx(truth["samples"]["regular"][run.name]["theta_end_m6_per_J"], rel=1e-4)
     res, d = exact_model_fit
     p = d["parameters"]

@@ -83,14 +83,15 @@ def test_mlcc_trends_over_three_seeds_paired(tmp_path):
     z_extent = [np.ptp(p.positions_m[:, 2]) + 2 * p.radii_m.mean() for p in (thin[0], thick[0])]
     assert 1.2 < z_extent[1] / z_extent[0] < 1.8  # the axis makes a thicker layer (measured from positions)
     rows, finals = {}, {}
-    for key, films, rate, add, step in (("50", thin, 50.0, 0.0, STUDY_STEP), ("5", thin, 5.0, 0.0, STUDY_STEP),
-                                        ("5 additive", thin, 5.0, 0.1, STUDY_STEP),
-                                        ("50 step/2", thin, 50.0, 0.0, 0.5 * STUDY_STEP),
-                                        ("50 default steps", thin, 50.0, 0.0, STUDY_STEP),
-                                        ("50 thick", thick, 50.0, 0.0, STUDY_STEP),
-                                        ("50 free", thin, 50.0, 0.0, STUDY_STEP)):
-        options = ENGINE_STEP_RULE if key == "50 default steps" else {}
-        runs = [_run(p, rate, add, step, "free" if key == "50 free" else "bt", **options) for p in films]
+    # key: films, heating rate (K/min), additive, max_delta_fraction, cell, other step options
+    variants = {"50": (thin, 50.0, 0.0, STUDY_STEP, "bt", {}), "5": (thin, 5.0, 0.0, STUDY_STEP, "bt", {}),
+                "5 additive": (thin, 5.0, 0.1, STUDY_STEP, "bt", {}),
+                "50 step/2": (thin, 50.0, 0.0, 0.5 * STUDY_STEP, "bt", {}),
+                "50 default steps": (thin, 50.0, 0.0, STUDY_STEP, "bt", ENGINE_STEP_RULE),
+                "50 thick": (thick, 50.0, 0.0, STUDY_STEP, "bt", {}),
+                "50 free": (thin, 50.0, 0.0, STUDY_STEP, "free", {})}
+    for key, (films, rate, add, step, cell, options) in variants.items():
+        runs = [_run(p, rate, add, step, cell, **options) for p in films]
         rows[key] = [r for r, _ in runs]
         finals[key] = [f for _, f in runs]
         print("MLCC", key, json.dumps(rows[key]))
@@ -100,7 +101,7 @@ def test_mlcc_trends_over_three_seeds_paired(tmp_path):
             # tracked during the run == computed from the final state; holes add up to it
             assert r["tracked"] == pytest.approx(r["disc"], abs=1e-12), (k, r)
             assert r["hole_area"] == pytest.approx(r["disc"] * r["plane_area"], rel=1e-9), (k, r)
-            if k != "50 free":  # the constrained film followed the prescribed BT shrinkage
+            if variants[k][4] == "bt":  # the constrained film followed the prescribed BT shrinkage
                 assert r["strain_xx"] == pytest.approx(r["bt_strain"], abs=2e-4), (k, r)
     save_packing(tmp_path / "film.h5", finals["50"][0])  # a saved and re-read state gives the same
     pix = 0.125 * float(thin[0].radii_m.min())

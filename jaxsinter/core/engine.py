@@ -12,8 +12,9 @@ largest that satisfies all of
   ``gaps_close_freely`` an approaching non-contact may close its gap in one step and touch with
   at most the indentation a contact's first step may reach, ``max_delta_fraction *
   delta_floor_fraction * R_f``: it carries no force until it touches, so its approach needs no
-  accuracy of its own; the MLCC study turns it on: gaps held most steps of its wide films), R_f = max(R*, R_rep)
-  with R_rep the R* of the packing's volume-weighted mean radius (:func:`step_floor_radius`;
+  accuracy of its own; the MLCC study turns it on: gaps held most steps of its wide films),
+  R_f = max(R*, R_rep) with R_rep the R* of the packing's volume-weighted mean radius
+  (:func:`step_floor_radius`;
   ``packing_floor=False``: the former criterion, R_f = R*), and no particle moves
   (non-affinely) more than a tenth of the neighbour-list skin;
 * Arrhenius: ln Delta_ref changes by at most ``max_dln_delta`` (Simpson quadrature of

@@ -12,10 +12,16 @@ mean step would be with other floors (phi*_gain), with gaps free to close (gapru
 k fastest pairs were let through (rank*_gain; not used). Measured at 20 um, 150 steps: floor_held
 0.94, active 0.59, gaps free with the floor 0.05: 7.9x (README.md of this folder).
 """
-import sys, json, time
+import json
+import sys
+import time
+from types import SimpleNamespace
+
 import jax
+
 jax.config.update("jax_enable_x64", True)
 import numpy as np
+
 import jaxsinter.core.engine as eng
 from jaxsinter.mlcc import model as mlcc
 from jaxsinter.run.control import StopCondition
@@ -23,42 +29,38 @@ from jaxsinter.run.simulate import simulate_batch
 
 L = float(sys.argv[1]); nsteps = int(sys.argv[2]); rate = float(sys.argv[3]) if len(sys.argv) > 3 else 50.0
 recs = []
-orig = eng.geometric_limits
+engine_limits = eng.geometric_limits
 F = 0.1  # the study's max_delta_fraction
 
 
-def limits(delta, rate, active, R, phi, gaps_free):
-    """Sorted per-pair step limits of jaxsinter.core.engine.geometric_limits, in numpy, for a floor phi."""
-    allowed = F * np.maximum(np.abs(delta), phi * R)
-    if gaps_free:
-        allowed = np.where(active, allowed, -delta + F * phi * R)
-    return np.sort(allowed / rate)
-
-
 def host(ddelta, delta, valid, active, R):
-    ddelta, delta, valid, active, R = map(np.asarray, (ddelta, delta, valid, active, R))
-    rate_ = np.where(valid & (active | (ddelta > 0)), np.abs(ddelta), 0.0)
-    sel = rate_ > 0
-    delta, rate_, active, R = delta[sel], rate_[sel], active[sel], R[sel]
-    out = {phi: limits(delta, rate_, active, R, phi, False)[:20] for phi in (0.01, 0.02, 0.05, 0.1)}
-    out.update({("gap", phi): limits(delta, rate_, active, R, phi, True)[:20] for phi in (0.01, 0.02, 0.05)})
-    k = np.argmin(F * np.maximum(np.abs(delta), 0.01 * R) / rate_)
-    out["floor_held"] = bool(np.abs(delta[k]) < 0.01 * R[k])
-    out["active"] = bool(active[k])
-    out["delta_over_R"] = float(delta[k] / R[k])
+    """Record one step's limits as the engine's geometric_limits gives them under other floors and rules."""
+    c = SimpleNamespace(delta=np.asarray(delta), valid=np.asarray(valid), active=np.asarray(active))
+    lim = lambda phi, gaps_free: np.sort(np.asarray(engine_limits(np.asarray(ddelta), c, np.asarray(R), F, phi,
+                                                                  gaps_free)))[:20]
+    out = {phi: lim(phi, False) for phi in (0.01, 0.02, 0.05, 0.1)}
+    out.update({("gap", phi): lim(phi, True) for phi in (0.01, 0.02, 0.05)})
+    k = int(np.argmin(np.asarray(engine_limits(np.asarray(ddelta), c, np.asarray(R), F, 0.01, False))))
+    out["floor_held"] = bool(abs(c.delta[k]) < 0.01 * R[k])
+    out["active"] = bool(c.active[k])
+    out["delta_over_R"] = float(c.delta[k] / R[k])
     recs.append(out)
 
 
-def wrapped(ddelta, c, floor_radius, f, phi, *rule):
+def recording_limits(ddelta, c, floor_radius, f, phi, *rule):
     R = jax.numpy.broadcast_to(floor_radius, c.delta.shape)
     jax.debug.callback(host, ddelta, c.delta, c.valid, c.active, R)
-    return orig(ddelta, c, floor_radius, f, phi, *rule)
-eng.geometric_limits = wrapped
+    return engine_limits(ddelta, c, floor_radius, f, phi, *rule)
+
+
+eng.geometric_limits = recording_limits
 film = mlcc.make_film(seed=0, lateral_size_um=L)
 model, schedule = mlcc.MLCCModel(), mlcc.mlcc_schedule(rate)
 t0 = time.time()
 simulate_batch([film], [model.params()], [schedule], [mlcc.film_cell("bt", schedule, model)],
-               StopCondition(max_steps=nsteps), mlcc.study_step_options(chunk_steps=nsteps, delta_floor_fraction=0.01, gaps_close_freely=False), progress=False)
+               StopCondition(max_steps=nsteps),
+               mlcc.study_step_options(chunk_steps=nsteps, delta_floor_fraction=0.01, gaps_close_freely=False),
+               progress=False)
 base = np.array([r[0.01][0] for r in recs])
 res = dict(L=L, N=film.n, steps=len(recs), wall=time.time() - t0,
            floor_held=float(np.mean([r["floor_held"] for r in recs])),
