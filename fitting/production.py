@@ -24,6 +24,11 @@ import warnings
 
 import numpy as np
 
+try:
+    import fcntl
+except ImportError:  # Windows
+    fcntl = None
+
 from jaxsinter.core.engine import StepOptions
 from jaxsinter.errors import InputError
 
@@ -186,43 +191,92 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
     own seed and settings only, never on which other seeds were simulated with it (the cache key
     holds those). The runs not in the cache go to ``settings.workers`` processes
     (:mod:`fitting.master_worker`). Results are cached on disk under ``settings.cache_dir`` (see
-    the module docstring). With a ``log`` a progress bar covers every realisation.
+    the module docstring); an entry that another process is computing (two fits at once, two test
+    workers) is waited for, not computed twice. With a ``log`` a progress bar covers every
+    realisation.
     """
     seeds = [int(s) for s in seeds]
-    out = {}
     cache = pathlib.Path(settings.cache_dir) if settings.cache_dir else None
-    todo = []
-    for s in seeds:
-        mc = _cached(cache / f"master_{settings.key(meta, s)}.json", settings.key_material(meta, s)) if cache else None
-        if mc is not None:
+    if cache is None:
+        return _simulate(meta, seeds, settings, log)
+    cache.mkdir(parents=True, exist_ok=True)
+    entry = {s: cache / f"master_{settings.key(meta, s)}" for s in seeds}
+    out, mine, held, elsewhere = {}, [], [], []
+    try:
+        for s in seeds:
+            mc = _cached(entry[s].with_suffix(".json"), settings.key_material(meta, s))
+            if mc is None:
+                lock = _try_lock(entry[s].with_suffix(".lock"))
+                if lock is None:
+                    elsewhere.append(s)
+                    continue
+                held.append(lock)
+                # written by another process between the two looks?
+                mc = _cached(entry[s].with_suffix(".json"), settings.key_material(meta, s))
+            if mc is not None:
+                out[s] = mc
+            else:
+                mine.append(s)
+        for s, mc in zip(mine, _simulate(meta, mine, settings, log)):
             out[s] = mc
-        else:
-            todo.append(s)
-    if todo:
-        from .master_worker import run_realisations, worker_count
-
-        t0 = time.time()
-        n = resolve_n_particles(settings.n_particles, meta)
-        workers = worker_count(settings.workers, len(todo))
+            # write then rename: a reader never sees half a file
+            dest = entry[s].with_suffix(".json")
+            tmp = dest.with_suffix(f".{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(dict(mc.to_json(), key_material=settings.key_material(meta, s))))
+            os.replace(tmp, dest)
+    finally:
+        for lock in held:
+            lock.close()
+    if elsewhere:
         if log:
-            log(f"simulating {len(todo)} realisation(s) of {meta.get('sample')!r} (N={n}, seeds {todo}) "
-                f"to density {settings.stop_density:g} at {settings.T_ref_K:g} K, "
-                f"{workers} at a time ({'worker processes' if workers > 1 else 'in this process'})")
-        curves = run_realisations(meta, todo, settings, workers, progress=bool(log))
-        for s, mc in zip(todo, curves):
-            out[s] = mc
-            if cache is not None:
-                cache.mkdir(parents=True, exist_ok=True)
-                # write then rename: parallel processes (pytest -n) may compute the same entry
-                dest = cache / f"master_{settings.key(meta, s)}.json"
-                tmp = dest.with_suffix(f".{os.getpid()}.tmp")
-                tmp.write_text(json.dumps(dict(mc.to_json(), key_material=settings.key_material(meta, s))))
-                os.replace(tmp, dest)
-        if log:
-            log(f"simulated {len(todo)} realisation(s) of {meta.get('sample')!r} (N={n}): "
-                f"steps {[mc.info['n_steps'] for mc in curves]}, final density "
-                f"{[round(float(mc.relative_density[-1]), 4) for mc in curves]}, {time.time() - t0:.0f} s")
+            log(f"waiting for another process simulating seeds {elsewhere} of {meta.get('sample')!r}")
+        for s in elsewhere:
+            _wait_for_lock(entry[s].with_suffix(".lock"))
+        # served from the cache now, or (that process failed) simulated here
+        out.update(zip(elsewhere, simulate_master_curves(meta, elsewhere, settings, log)))
     return [out[s] for s in seeds]
+
+
+def _simulate(meta: dict, seeds: list, settings: EngineSettings, log) -> list:
+    """The master curves of ``seeds``, simulated now (no cache)."""
+    if not seeds:
+        return []
+    from .master_worker import run_realisations, worker_count
+
+    t0 = time.time()
+    n = resolve_n_particles(settings.n_particles, meta)
+    workers = worker_count(settings.workers, len(seeds))
+    if log:
+        log(f"simulating {len(seeds)} realisation(s) of {meta.get('sample')!r} (N={n}, seeds {seeds}) "
+            f"to density {settings.stop_density:g} at {settings.T_ref_K:g} K, "
+            f"{workers} at a time ({'worker processes' if workers > 1 else 'in this process'})")
+    curves = run_realisations(meta, seeds, settings, workers, progress=bool(log))
+    if log:
+        log(f"simulated {len(seeds)} realisation(s) of {meta.get('sample')!r} (N={n}): "
+            f"steps {[mc.info['n_steps'] for mc in curves]}, final density "
+            f"{[round(float(mc.relative_density[-1]), 4) for mc in curves]}, {time.time() - t0:.0f} s")
+    return curves
+
+
+def _try_lock(path: pathlib.Path):
+    """An exclusive lock on a cache entry: the open lock file (closing it releases the lock), or None
+    when another process holds it. Without ``fcntl`` (Windows) entries are not locked: two processes
+    may then compute one entry twice, with the same result."""
+    f = open(path, "a")
+    if fcntl is not None:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.close()
+            return None
+    return f
+
+
+def _wait_for_lock(path: pathlib.Path) -> None:
+    """Return once no other process holds the lock on this cache entry."""
+    with open(path, "a") as f:
+        if fcntl is not None:
+            fcntl.flock(f, fcntl.LOCK_EX)  # released when the file closes
 
 
 STEP_OPTION_KEYS = tuple(StepOptions._fields)

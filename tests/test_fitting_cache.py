@@ -155,3 +155,57 @@ def test_engine_settings_are_strict_json():
     d = EngineSettings().to_json()
     assert d["options"]["dt_max_s"] is None  # the engine default is unbounded
     json.dumps(d, allow_nan=False)
+
+
+def _two_fits_at_once(tmp_path, monkeypatch, fails=()):
+    """Fits "a" (seeds 1, 2) and, 0.3 s later, "b" (seeds 2, 3) on one cache folder, in two threads
+    (the lock is on the open lock file, so threads exclude each other as processes do). The stubbed
+    engine takes 1 s and raises for a seed of ``fails`` when "a" simulates it. Returns the seeds each
+    simulated and the curves each got (or the error)."""
+    import threading
+    import time
+
+    from fitting import master_worker
+
+    simulated = {"a": [], "b": []}
+
+    def engine(meta, seeds, settings, workers, progress):
+        who = threading.current_thread().name
+        simulated[who].extend(seeds)
+        time.sleep(1.0)
+        if who == "a" and set(seeds) & set(fails):
+            raise RuntimeError("a's engine failed")
+        return [_fake_curve(f"seed {s} by {who}") for s in seeds]
+
+    monkeypatch.setattr(master_worker, "run_realisations", engine)
+    st = dataclasses.replace(BASE, cache_dir=str(tmp_path))
+    got = {}
+
+    def fit(seeds):
+        try:
+            got[threading.current_thread().name] = [c.info["tag"] for c in
+                                                    prod.simulate_master_curves(META, seeds, st, log=None)]
+        except RuntimeError as e:
+            got[threading.current_thread().name] = str(e)
+
+    a = threading.Thread(target=fit, args=([1, 2],), name="a")
+    b = threading.Thread(target=fit, args=([2, 3],), name="b")
+    a.start()
+    time.sleep(0.3)
+    b.start()
+    a.join()
+    b.join()
+    return simulated, got
+
+
+def test_an_entry_another_fit_is_computing_is_waited_for_not_computed_twice(tmp_path, monkeypatch):
+    simulated, got = _two_fits_at_once(tmp_path, monkeypatch)
+    assert simulated == {"a": [1, 2], "b": [3]}
+    assert got == {"a": ["seed 1 by a", "seed 2 by a"], "b": ["seed 2 by a", "seed 3 by b"]}
+
+
+def test_when_the_fit_computing_an_entry_fails_the_waiting_fit_computes_it(tmp_path, monkeypatch):
+    simulated, got = _two_fits_at_once(tmp_path, monkeypatch, fails=(2,))
+    assert got["a"] == "a's engine failed"
+    assert simulated == {"a": [1, 2], "b": [3, 2]}
+    assert got["b"] == ["seed 2 by b", "seed 3 by b"]
