@@ -85,7 +85,8 @@ def test_write_and_read(tmp_path):
         assert f["parameters/T_ref"].attrs["unit"] == "K"
         assert f["observables/density"].attrs["unit"] == "1"
         assert f["observables/time_s"].chunks is not None and f["observables/time_s"].maxshape == (None,)
-        assert list(f["checkpoint/ever_contact_keys"]) == ["1"]  # only the last is kept
+        # two slots and the lengths: no dataset per frame
+        assert sorted(f["checkpoint/ever_contact_keys"]) == ["length", "slot_0", "slot_1"]
         np.testing.assert_array_equal(f["trajectory/radii_m"][...], make_packing().radii_m)
 
 
@@ -191,7 +192,8 @@ def test_resume_truncates_and_continues(tmp_path):
     np.testing.assert_array_equal(run.times_s, [0.0, 10.0, 20.0, 30.0])
     np.testing.assert_array_equal(last_checkpoint(path)["ever_contact_keys"], [0, 1, 2, 3])
     with h5py.File(path, "r") as f:
-        assert list(f["checkpoint/ever_contact_keys"]) == ["3"]
+        assert sorted(f["checkpoint/ever_contact_keys"]) == ["length", "slot_0", "slot_1"]
+        np.testing.assert_array_equal(f["checkpoint/ever_contact_keys/length"][...], [1, 2, 3, 4])
 
 
 def test_resume_of_missing_file_starts_fresh(tmp_path):
@@ -225,3 +227,35 @@ def test_resume_rejects_other_run(tmp_path):
 def test_config_must_be_json(tmp_path):
     with pytest.raises(InputError, match="config"):
         writer(tmp_path / "run.h5", config={"f": object()})
+
+
+def test_the_variable_entry_of_each_frame_reads_back_as_it_grows_and_shrinks(tmp_path):
+    path = tmp_path / "run.h5"
+    with writer(path) as w:
+        for k, keys in enumerate(([3, 1, 4, 1, 5], [9, 2], [6, 5, 3, 5, 8, 9, 7], [], [3])):
+            w.append_frame(10.0 * k, make_packing().positions_m, np.eye(3) * 4e-6,
+                           dict(state(k), ever_contact_keys=np.array(keys, np.int64)))
+            np.testing.assert_array_equal(w.last_checkpoint()["ever_contact_keys"], keys)
+    np.testing.assert_array_equal(last_checkpoint(path)["ever_contact_keys"], [3])
+
+
+def test_a_file_with_one_dataset_per_frame_is_read_and_resumed(tmp_path):
+    """Run files of earlier versions kept the variable-length entry as one dataset named by its frame."""
+    path = tmp_path / "old.h5"
+    with writer(path) as w:
+        for k in range(3):
+            w.append_observables(rows(4 * k, 4))
+            frame(w, k)
+    with h5py.File(path, "a") as f:  # rewritten in the earlier layout
+        g = f["checkpoint/ever_contact_keys"]
+        for key in list(g):
+            del g[key]
+        g.create_dataset("2", data=state(2)["ever_contact_keys"])
+    np.testing.assert_array_equal(last_checkpoint(path)["ever_contact_keys"], [0, 1, 2])
+    with writer(path, resume=True) as w:
+        assert w.n_frames == 3
+        np.testing.assert_array_equal(w.last_checkpoint()["ever_contact_keys"], [0, 1, 2])
+        frame(w, 3)
+    np.testing.assert_array_equal(last_checkpoint(path)["ever_contact_keys"], [0, 1, 2, 3])
+    with h5py.File(path, "r") as f:
+        np.testing.assert_array_equal(f["checkpoint/ever_contact_keys/length"][...], [-1, -1, 3, 4])

@@ -9,12 +9,16 @@ Layout of a run file::
     /trajectory/cell_m        (F, 3, 3) m     /trajectory/observable_rows (F,) rows written before frame
     /trajectory/radii_m, materials (static);  attribute n_frames = complete frames
     /checkpoint/<name>        (F, *shape) engine state per frame, or for a variable-length entry a
-                              group holding one 1-D int64 dataset named by its frame (the last only)
+                              group: slot_0, slot_1 (1-D int64) and length (F,); frame k's entry is
+                              slot_{k % 2}[:length[k]] (the last two frames' only)
     attributes of /: config_json (the run configuration), checkpoint_spec_json, format
 
 Every append ends with ``file.flush()`` and the counters (n_rows, n_frames) are written last, so a
 run killed at any moment leaves a file whose counted rows and frames are complete; readers ignore
-anything past the counters. Resuming truncates the observables to the rows that existed when the
+anything past the counters. A variable-length entry is written into the slot that the last complete
+frame does not use, and no dataset is created or deleted as a run goes on (a kill during a flush
+that adds and deletes group links can leave a damaged group heap). Files that kept the entry as one
+dataset per frame are read, and converted when resumed. Resuming truncates the observables to the rows that existed when the
 last frame was saved, since the engine restarts from that frame and recomputes the rest.
 """
 from __future__ import annotations
@@ -34,7 +38,8 @@ from ..core.params import PairParams, SinterParams
 from ..core.particles import Packing
 
 FORMAT = "jaxsinter-run-1"
-VARIABLE = None  # checkpoint_spec shape for a variable-length 1-D int64 entry (only the last is kept)
+VARIABLE = None  # checkpoint_spec shape for a variable-length 1-D int64 entry (the last two frames' are kept)
+SLOTS = ("slot_0", "slot_1")
 PAIR_UNITS = {"gamma_s": "J/m^2", "log_delta_ref": "ln(m^6 J^-1 s^-1)", "Q_b": "J/mol", "psi": "rad", "eta": "1",
               "grain_k_ref": "1/s", "grain_Q_g": "J/mol"}
 T_REF_UNIT = "K"
@@ -234,7 +239,10 @@ class RunWriter:
         ckpt = f.create_group("checkpoint")
         for name, (shape, dtype) in self.spec.items():
             if shape is VARIABLE:
-                ckpt.create_group(name)
+                group = ckpt.create_group(name)
+                for slot in SLOTS:
+                    _resizable(group, slot, (), np.int64, 4096)
+                _resizable(group, "length", (), np.int64, 256)
             else:
                 _resizable(ckpt, name, shape, np.dtype(dtype), 1)
 
@@ -273,8 +281,9 @@ class RunWriter:
         for name, (shape, _) in self.spec.items():
             if shape is VARIABLE:
                 group = self.file["checkpoint"][name]
-                for key in [k for k in group if k != str(frames - 1)]:
-                    del group[key]
+                if "length" not in group:
+                    _convert_per_frame_entry(group, frames)
+                truncate_rows(group, frames, ("length",))
             else:
                 truncate_rows(self.file["checkpoint"], frames, (name,))
 
@@ -328,15 +337,11 @@ class RunWriter:
             append_rows(traj, name, value, frame)
         for name, value in state.items():
             if self.spec[name][0] is VARIABLE:
-                self.file["checkpoint"][name].create_dataset(str(frame), data=value)
+                _write_slot(self.file["checkpoint"][name], frame, value)
             else:
                 append_rows(self.file["checkpoint"], name, value[None], frame)
         self.file.flush()
         traj.attrs["n_frames"] = frame + 1
-        self.file.flush()
-        for name, (shape, _) in self.spec.items():
-            if shape is VARIABLE and str(frame - 1) in self.file["checkpoint"][name]:
-                del self.file["checkpoint"][name][str(frame - 1)]
         self.flush()
 
     def _check_checkpoint(self, checkpoint: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -386,10 +391,42 @@ def _last_checkpoint(f: h5py.File) -> dict[str, np.ndarray] | None:
     out = {}
     for name, (shape, _) in spec.items():
         node = f["checkpoint"][name]
-        out[name] = node[str(frames - 1)][...] if shape is None else node[frames - 1]
+        out[name] = _read_slot(node, frames - 1) if shape is None else node[frames - 1]
         if shape is not None and not shape:
             out[name] = np.asarray(out[name])
     return out
+
+
+def _write_slot(group: h5py.Group, frame: int, value: np.ndarray) -> None:
+    """Frame ``frame``'s variable-length entry, into the slot the frame before does not use (grown,
+    never shrunk or replaced: the other slot, and the group's links, stay as they are)."""
+    slot = group[SLOTS[frame % 2]]
+    if slot.shape[0] < value.size:
+        slot.resize(value.size, axis=0)
+    if value.size:
+        slot[: value.size] = value
+    append_rows(group, "length", np.array([value.size], np.int64), frame)
+
+
+def _read_slot(group: h5py.Group, frame: int) -> np.ndarray:
+    if "length" not in group:  # a file that kept one dataset per frame
+        return group[str(frame)][...]
+    return group[SLOTS[frame % 2]][: int(group["length"][frame])]
+
+
+def _convert_per_frame_entry(group: h5py.Group, frames: int) -> None:
+    """Rewrite a one-dataset-per-frame entry (earlier files) in the two-slot layout; the frames
+    before the last, whose entries were not kept, get length -1."""
+    last = group[str(frames - 1)][...] if frames else np.zeros(0, np.int64)
+    for key in list(group):
+        del group[key]
+    for slot in SLOTS:
+        _resizable(group, slot, (), np.int64, 4096)
+    _resizable(group, "length", (), np.int64, 256)
+    if frames > 1:
+        append_rows(group, "length", np.full(frames - 1, -1, np.int64), 0)
+    if frames:
+        _write_slot(group, frames - 1, last.astype(np.int64))
 
 
 # ---------------------------------------------------------------------------------------------
