@@ -186,16 +186,28 @@ def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
     assert back["complete"] and np.array_equal(back["results"]["discontinuity"], full.discontinuity)
     assert len(full.series[1]["time_s"]) == 31  # 30 steps + the final state
 
-    # "kill" the sweep after the second chunk of variant 1: run one after another, variant 0
-    # has finished by then; batched, both variants have run two of their three chunks
-    real = SweepFile.write_chunk
+    # "kill" the sweep while it writes the checkpoint of variant 1's second chunk (its rows and
+    # the first field of the state are written): run one after another, variant 0 has finished
+    # by then; batched, both variants have run two of their three chunks
+    from jaxsinter.mlcc import sweep_file
+
+    real, real_overwrite = SweepFile.write_chunk, sweep_file.overwrite
     calls = []
 
     def dying(self, b, *args, **kw):
-        real(self, b, *args, **kw)
         calls.append(b)
-        if calls.count(1) == 2:
-            raise _Killed
+        dies = b == 1 and calls.count(1) == 2
+        fields = []
+
+        def overwrite_then_die(group, name, value):
+            real_overwrite(group, name, value)
+            fields.append(name)
+            if dies and len(fields) == 1:
+                self.f.flush()
+                raise _Killed
+
+        monkeypatch.setattr(sweep_file, "overwrite", overwrite_then_die)
+        real(self, b, *args, **kw)
 
     path = tmp_path / "killed.h5"
     monkeypatch.setattr(SweepFile, "write_chunk", dying)
@@ -225,8 +237,9 @@ def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
     monkeypatch.setattr(SweepFile, "write_chunk", counting)
     res = sweep.run_sweep(cfg, vary, batch=batch, shard=False, out_path=path, resume=True)
     monkeypatch.undo()
-    # a finished variant is not run again; a running one runs only its third chunk
-    assert calls == ([0, 1] if batch else [1]), calls
+    # a finished variant is not run again; a running one resumes from its last complete
+    # checkpoint (variant 1: after its first chunk; batched, variant 0 after its second)
+    assert calls.count(1) == 2 and calls.count(0) == (1 if batch else 0), calls
     assert list(res.n_steps) == list(full.n_steps) == [30, 30]
     for v in (0, 1):
         a, b = res.series[v], full.series[v]
@@ -234,7 +247,7 @@ def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
         # the rows before the kill are kept as computed; the resumed chunk restarts the CG warm
         # start from zero, so it agrees to the solver tolerance (cg_tol 1e-10), not
         # necessarily bitwise (measured: identical, the warm start rarely beats x = 0 here)
-        np.testing.assert_array_equal(a["time_s"][:20], b["time_s"][:20])
+        np.testing.assert_array_equal(a["time_s"][:10], b["time_s"][:10])
         for k in ("time_s", "strain_xx", "temperature_K"):
             np.testing.assert_allclose(a[k], b[k], rtol=1e-8, atol=1e-12)
         np.testing.assert_allclose(res.final_packings[v].positions_m, full.final_packings[v].positions_m,

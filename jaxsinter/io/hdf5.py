@@ -133,6 +133,23 @@ def append_rows(group: h5py.Group, name: str, data, start: int | None = None) ->
     ds[start:start + data.shape[0]] = data
 
 
+def overwrite(group: h5py.Group, name: str, value) -> None:
+    """Write ``value`` into ``group[name]`` in place, creating it on first use (a 1-D one resizable,
+    so its length may change): a state rewritten this way adds and removes no group links. The one
+    rewrite rule of run files and sweep files."""
+    value = np.asarray(value)
+    if name not in group:
+        if value.ndim == 1:
+            group.create_dataset(name, data=value, maxshape=(None,), chunks=(4096,))
+        else:
+            group.create_dataset(name, data=value)
+        return
+    ds = group[name]
+    if value.ndim == 1:
+        ds.resize(value.size, axis=0)
+    ds[...] = value
+
+
 def truncate_rows(group: h5py.Group, n: int, names=None) -> None:
     """Drop the rows past ``n`` of the datasets ``names`` of ``group`` (default: all of them)."""
     for name in list(group) if names is None else names:
@@ -398,20 +415,18 @@ def _last_checkpoint(f: h5py.File) -> dict[str, np.ndarray] | None:
 
 
 def _write_slot(group: h5py.Group, frame: int, value: np.ndarray) -> None:
-    """Frame ``frame``'s variable-length entry, into the slot the frame before does not use (grown,
-    never shrunk or replaced: the other slot, and the group's links, stay as they are)."""
-    slot = group[SLOTS[frame % 2]]
-    if slot.shape[0] < value.size:
-        slot.resize(value.size, axis=0)
-    if value.size:
-        slot[: value.size] = value
+    """Frame ``frame``'s variable-length entry, into the slot the frame before does not use."""
+    overwrite(group, SLOTS[frame % 2], value)
     append_rows(group, "length", np.array([value.size], np.int64), frame)
 
 
 def _read_slot(group: h5py.Group, frame: int) -> np.ndarray:
     if "length" not in group:  # a file that kept one dataset per frame
         return group[str(frame)][...]
-    return group[SLOTS[frame % 2]][: int(group["length"][frame])]
+    value = group[SLOTS[frame % 2]][...]
+    if value.size != int(group["length"][frame]):
+        raise InputError("checkpoint length", int(group["length"][frame]), f"slot holds {value.size} entries")
+    return value
 
 
 def _convert_per_frame_entry(group: h5py.Group, frames: int) -> None:
@@ -492,5 +507,5 @@ def last_checkpoint(path) -> dict[str, np.ndarray] | None:
         return _last_checkpoint(f)
 
 
-__all__ = ["FORMAT", "VARIABLE", "RunData", "RunWriter", "last_checkpoint", "params_from_arrays",
+__all__ = ["FORMAT", "VARIABLE", "RunData", "RunWriter", "last_checkpoint", "overwrite", "params_from_arrays",
            "params_to_arrays", "read_run"]

@@ -15,9 +15,12 @@ when the whole sweep has ended)::
         observables/<name>                  (rows,) every step (units: simulate.OBSERVABLE_UNITS)
         chunks/time_s, chunks/discontinuity, chunks/relative_density
                                             (chunks + 1,) after every chunk (first row: green)
-        checkpoint/                         state after the last written chunk: fractional
+        checkpoint_0/, checkpoint_1/        the state after chunk k is written, in place, into
+                                            checkpoint_{k % 2} (the last complete one is never
+                                            touched), then attr n_checkpoints = k + 1: fractional
                                             positions (N,3), cell_m (3,3), time_s, theta,
                                             ever_contact_keys (k,); attrs n_steps, n_rows
+                                            (files before the two slots: one checkpoint/ group)
         hole_areas_m2, final/positions_m, final/cell_m   once done
 
 Resuming restarts the conjugate-gradient warm start from zero (the velocities are not
@@ -34,7 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError
-from ..io.hdf5 import append_rows, state_checkpoint, state_checkpoint_spec, truncate_rows
+from ..io.hdf5 import append_rows, overwrite, state_checkpoint, state_checkpoint_spec, truncate_rows
 
 FORMAT = "jaxsinter-sweep-2"
 RESULT_NAMES = ("discontinuity", "final_density", "n_holes", "n_opened", "n_steps", "theta_ni")
@@ -128,9 +131,13 @@ class SweepFile:
 
     def checkpoint(self, b: int) -> Checkpoint | None:
         r = self.f["runs"][str(b)]
-        if "checkpoint" not in r:
+        written = int(r.attrs.get("n_checkpoints", 0))
+        if written:
+            c = r[f"checkpoint_{(written - 1) % 2}"]
+        elif "checkpoint" in r:  # a file of the one-group layout
+            c = r["checkpoint"]
+        else:
             return None
-        c = r["checkpoint"]
         state = {name: c[name][()] for name in state_checkpoint_spec(0) if name in c}
         return Checkpoint(state["fractional_positions"], state["cell_m"], float(state["time_s"]),
                           float(state["theta"]), state["ever_contact_keys"].astype(np.int64),
@@ -192,15 +199,16 @@ class SweepFile:
         for name, v in zip(("time_s", "discontinuity", "relative_density"), chunk_row):
             append_rows(ch, name, [v])
         n_rows = obs["time_s"].shape[0]
-        tmp = r.create_group("checkpoint_new")
+        # into the slot the last complete checkpoint does not use; counted only once it is on disk
+        written = int(r.attrs.get("n_checkpoints", 0))
+        slot = r.require_group(f"checkpoint_{written % 2}")
         for name, value in state_checkpoint(state, ever_keys).items():
-            tmp.create_dataset(name, data=value)
-        tmp.attrs["n_steps"] = int(n_steps_total)
-        tmp.attrs["n_rows"] = int(n_rows)
-        tmp.attrs["n_chunk_rows"] = int(ch["time_s"].shape[0])
-        if "checkpoint" in r:
-            del r["checkpoint"]
-        r.move("checkpoint_new", "checkpoint")
+            overwrite(slot, name, value)
+        slot.attrs["n_steps"] = int(n_steps_total)
+        slot.attrs["n_rows"] = int(n_rows)
+        slot.attrs["n_chunk_rows"] = int(ch["time_s"].shape[0])
+        self.f.flush()
+        r.attrs["n_checkpoints"] = written + 1
         self.f.flush()
 
     def finish(self, b: int, results: dict, hole_areas_m2, final_packing, final_row: dict) -> None:
