@@ -298,6 +298,30 @@ def test_ni_thickness_axis_sets_the_layer_thickness():
         sweep.make_packing(sweep.load_config({"packing": {"ni_thickness": -1.0}}))
 
 
+def test_the_step_rule_keys_reach_the_step_options_and_default_to_the_engines():
+    """numerics.delta_floor_fraction and gaps_close_freely set the sweep's step rule (the MLCC
+    study's is 0.05 and true); unset, they are the engine's defaults; a value of the wrong kind is
+    an InputError naming the key."""
+    from jaxsinter.core.engine import StepOptions
+    from jaxsinter.mlcc import model as mlcc
+
+    film = mlcc.make_film(seed=0, lateral_size_um=3.0, ni_thickness_diameters=2.0)
+    base = sweep.load_config({"packing": {"lateral_size_um": 3.0, "ni_thickness": 2.0}})
+    default = sweep._SweepRuns.of(sweep.build_variants(base, {}), [film], base["numerics"]).options
+    assert (default.delta_floor_fraction, default.gaps_close_freely) == (
+        StepOptions().delta_floor_fraction, StepOptions().gaps_close_freely)
+    study = mlcc.study_step_options()
+    cfg = sweep.load_config({"packing": {"lateral_size_um": 3.0, "ni_thickness": 2.0},
+                             "numerics": {"delta_floor_fraction": study.delta_floor_fraction,
+                                          "gaps_close_freely": study.gaps_close_freely}})
+    opts = sweep._SweepRuns.of(sweep.build_variants(cfg, {}), [film], cfg["numerics"]).options
+    assert (opts.delta_floor_fraction, opts.gaps_close_freely) == (0.05, True)
+    with pytest.raises(InputError, match="numerics.gaps_close_freely"):
+        sweep.load_config({"numerics": {"gaps_close_freely": "yes"}})
+    with pytest.raises(InputError, match="numerics.delta_floor_fraction"):
+        sweep.load_config({"numerics": {"delta_floor_fraction": True}})
+
+
 def test_coarse_box_diameters_reach_the_step_options_of_the_batch():
     """numerics.coarse_box_diameters sets the CG coarse correction of the sweep's runs (the boxes of
     mlcc.film_coarse_bins of its films); 0, the default, leaves it off; a bad value or films of

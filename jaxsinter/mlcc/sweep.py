@@ -32,7 +32,11 @@ Config sections (all optional; defaults in ``DEFAULT_CONFIG``)::
                 hanging on one small neck roll freely and hold the explicit step near zero),
                 coarse_box_diameters (default 0 = off: > 0 adds CG's coarse correction over
                 in-plane boxes of that many mean diameters, jaxsinter.mlcc.model.film_coarse_bins;
-                it halves the iterations on 20 um films and does nothing at 5-10 um)
+                it halves the iterations on 20 um films and does nothing at 5-10 um),
+                delta_floor_fraction and gaps_close_freely (engine.StepOptions; defaults the
+                engine's 0.01 and false; the study's step rule, jaxsinter.mlcc.model.
+                study_step_options, is 0.05 and true: a 20 um film then takes about a tenth of
+                the steps, notebooks/mlcc_results/README.md)
 
 Vary names: any key of the sections above (bare name, e.g. ``heating_rate``,
 ``bt_additive``, ``ni_thickness``, ``T_end_C``, ``ni_bt_gamma_s``); ``bt_additive`` may be
@@ -70,7 +74,8 @@ DEFAULT_CONFIG = {
     "schedule": dict(heating_rate=10.0, T_start_C=700.0, T_end_C=1150.0, hold_s=0.0),
     "model": dict(cell="bt"),
     "numerics": dict(max_delta_fraction=0.05, chunk_steps=100, cg_tol=1e-6, cg_fixed_iterations=0,
-                     pixel_fraction=0.125, max_steps=200000, neck_bending=True, coarse_box_diameters=0.0),
+                     pixel_fraction=0.125, max_steps=200000, neck_bending=True, coarse_box_diameters=0.0,
+                     delta_floor_fraction=0.01, gaps_close_freely=False),
 }
 ALIASES = {"bt_additive_volume_fraction": "bt_additive", "ni_thickness_diameters": "ni_thickness",
            "rate": "heating_rate"}
@@ -110,8 +115,17 @@ def load_config(path_or_dict=None) -> dict:
     for sec, vals in user.items():
         for k, v in vals.items():
             cfg[sec][ALIASES.get(k, k)] = v
+    for k, v in cfg["numerics"].items():
+        _check_numerics_type(k, v)
     _additive_fractions(cfg)
     return cfg
+
+
+def _check_numerics_type(name: str, value) -> None:
+    """A [numerics] value has its default's kind: true/false for a switch, a number otherwise."""
+    switch = isinstance(DEFAULT_CONFIG["numerics"][name], bool)
+    if switch != isinstance(value, bool) or not isinstance(value, (bool, int, float)):
+        raise InputError(f"numerics.{name}", value, "must be true or false" if switch else "must be a number")
 
 
 def _section_of(name: str, cfg: dict) -> str:
@@ -355,6 +369,8 @@ class _SweepRuns:
         opts = StepOptions(max_delta_fraction=float(num["max_delta_fraction"]), chunk_steps=int(num["chunk_steps"]),
                            cg_tol=float(num["cg_tol"]), cg_fixed_iterations=int(num["cg_fixed_iterations"]),
                            neck_bending=bool(num["neck_bending"]),
+                           delta_floor_fraction=float(num["delta_floor_fraction"]),
+                           gaps_close_freely=bool(num["gaps_close_freely"]),
                            coarse_bins=_coarse_bins(packs, num["coarse_box_diameters"]))
         theta = [theta_ni_at_end(s, m) for s, m in zip(scheds, models)]
         return _SweepRuns(packs, params, scheds, cells, models, theta, opts, int(num["max_steps"]),
