@@ -596,6 +596,21 @@ def load_config(path) -> dict:
     return cfg
 
 
+def config_seeds(cfg: dict) -> list[int]:
+    """The fitter's packing seeds of a config (``[simulation].seeds``; default
+    :data:`fitting.production.DEFAULT_SEEDS`)."""
+    from .production import DEFAULT_SEEDS
+
+    given = cfg.get("simulation", {}).get("seeds", DEFAULT_SEEDS)
+    try:
+        seeds = [int(s) for s in given]
+    except (TypeError, ValueError):
+        raise InputError("[simulation].seeds", given, "must be a list of integer packing seeds") from None
+    if len(seeds) < 1:
+        raise InputError("[simulation].seeds", seeds, "need at least one packing seed")
+    return seeds
+
+
 def engine_settings(cfg: dict, T_ref_K: float | None = None) -> "mdl.EngineSettings":
     """EngineSettings of a config; ``T_ref_K`` (chosen from the data) where [model] gives none."""
     from .production import step_options_from_config
@@ -655,9 +670,7 @@ def run_calibration(cfg: dict | str, log=print) -> CalibrationResult:
         if log:
             log(f"T_ref = {T_choice['T_ref_K']:g} K: {T_choice['why']}")
     st = engine_settings(cfg, None if T_choice is None else T_choice["T_ref_K"])
-    seeds = [int(s) for s in cfg.get("simulation", {}).get("seeds", [11, 12, 13])]
-    if len(seeds) < 1:
-        raise InputError("[simulation].seeds", seeds, "need at least one packing seed")
+    seeds = config_seeds(cfg)
     rho_max = max(float(r.relative_density.max()) for r in sample.runs)
     if st.stop_density < rho_max + 0.02:
         st = dataclasses.replace(st, stop_density=min(STOP_DENSITY_MAX, rho_max + 0.04))

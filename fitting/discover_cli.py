@@ -25,8 +25,7 @@ def fitter_masters(cfg, sample_meta: dict, log=print) -> list:
     config's engine settings or served by the keyed cache of :mod:`fitting.production`."""
     if not isinstance(cfg, dict):
         cfg = cal.load_config(cfg)
-    seeds = [int(s) for s in cfg.get("simulation", {}).get("seeds", [11, 12, 13])]
-    return mdl.simulate_master_curves(sample_meta, seeds, cal.engine_settings(cfg), log=log)
+    return mdl.simulate_master_curves(sample_meta, cal.config_seeds(cfg), cal.engine_settings(cfg), log=log)
 
 
 def run_discover(cfg, log=print):

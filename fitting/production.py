@@ -33,6 +33,10 @@ from jaxsinter.core.engine import StepOptions
 from jaxsinter.errors import InputError
 
 DEFAULT_N_PARTICLES = 120  # fitter N when neither the config nor an old sample file gives one
+# fitter packing seeds when a config names none: the standard errors add the seed-to-seed spread,
+# which six seeds estimate with 5 degrees of freedom (three gave 2, and on one CPU a triple of
+# seeds agreed by chance to a twentieth of the spread of twelve: tests/test_discover.py)
+DEFAULT_SEEDS = (11, 12, 13, 14, 15, 16)
 
 
 def dist_from_dict(d: dict):

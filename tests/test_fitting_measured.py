@@ -234,3 +234,14 @@ def test_n_particles_in_the_sample_file_is_deprecated_but_read():
         assert resolve_n_particles(None, {"n_particles": 300}) == 300
     assert resolve_n_particles(120, {"n_particles": 300}) == 120
     assert resolve_n_particles(None, {}) == DEFAULT_N_PARTICLES
+
+
+def test_the_fitters_seeds_default_to_six_and_bad_ones_name_the_field():
+    from fitting import calibrate as cal
+    from fitting.production import DEFAULT_SEEDS
+
+    assert cal.config_seeds({}) == list(DEFAULT_SEEDS) and len(DEFAULT_SEEDS) == 6
+    assert cal.config_seeds({"simulation": {"seeds": [3, 4]}}) == [3, 4]
+    for bad in ([], ["a"], 7):
+        with pytest.raises(InputError, match=r"\[simulation\]\.seeds"):
+            cal.config_seeds({"simulation": {"seeds": bad}})
