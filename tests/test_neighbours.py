@@ -78,3 +78,36 @@ def test_seeds_of_one_powder_share_one_compiled_chunk():
         pk = generate_packing(dist, n=60, relative_density=0.62, seed=seed)
         simulate(pk, pr, isothermal(1323.0, 1e9), CellControl.free(), StopCondition(max_steps=3), opts)
     assert chunk._cache_size() == before + 1
+
+
+def test_runs_that_differ_only_in_numeric_options_share_one_compiled_chunk(monkeypatch):
+    """The numeric StepOptions (engine.NUMERIC_OPTIONS) reach the chunk as data: halving the step
+    and tightening the tolerance compile nothing new, the numbers take effect, and the run equals
+    the one whose chunk has those numbers compiled in (RunData.numerics None)."""
+    from jaxsinter.core import engine
+    from jaxsinter.core import params as P
+    from jaxsinter.core.engine import StepOptions
+    from jaxsinter.core.schedule import isothermal
+    from jaxsinter.core.size_distribution import SizeDistribution
+    from jaxsinter.packing.generate import generate_packing
+    from jaxsinter.run import simulate as sim
+    from jaxsinter.run.control import CellControl, StopCondition
+
+    pk = generate_packing(SizeDistribution.lognormal(35.0, 0.35, truncate_um=(15.0, 63.0)), n=60,
+                          relative_density=0.62, seed=22)
+    pr = P.params_from_materials([P.COPPER], T_ref_K=1323.0, eta=0.01)
+    base = StepOptions(chunk_steps=20)
+    finer = base._replace(max_delta_fraction=base.max_delta_fraction / 2, cg_tol=1e-9)
+    run = lambda o: sim.simulate(pk, pr, isothermal(1323.0, 1e9), CellControl.free(),  # noqa: E731
+                                 StopCondition(max_steps=20), o).observables
+    a = run(base)
+    chunk = sim._compiled_chunks(engine.compiled_options(finer))[0]
+    before = chunk._cache_size()
+    b = run(finer)
+    assert chunk._cache_size() == before  # served by the chunk compiled for `base`
+    assert b["time_s"][-1] < 0.7 * a["time_s"][-1]  # the halved step took effect
+    monkeypatch.setattr(engine, "compiled_options", lambda o: o)
+    monkeypatch.setattr(engine, "step_numerics", lambda o, dtype: None)
+    compiled_in = run(finer)
+    for k in ("time_s", "relative_density", "cg_iterations"):
+        np.testing.assert_allclose(b[k], compiled_in[k], rtol=1e-12, err_msg=k)

@@ -88,7 +88,10 @@ from .schedule import schedule_segment
 
 
 class StepOptions(NamedTuple):
-    """Static numerical options (hashable; a change recompiles)."""
+    """Numerical options (hashable). The switches and counts are static (a change recompiles); the
+    numbers of :data:`NUMERIC_OPTIONS` (step fractions, tolerance, Arrhenius step limits, dt_max_s s)
+    reach a compiled chunk as data (:class:`RunData` ``numerics``), so runs that differ only in them
+    share one compilation: a step-halving or tolerance study compiles once."""
 
     rotations: bool = True
     neck_bending: bool = True  # neck bending / twisting moments (contact.py); act only with rotations
@@ -110,6 +113,34 @@ class StepOptions(NamedTuple):
     coarse_bins: tuple = ()
 
 
+NUMERIC_OPTIONS = ("max_delta_fraction", "delta_floor_fraction", "cg_tol", "regularisation", "max_dln_delta",
+                   "max_dln_ratio", "dt_max_s")
+
+
+class StepNumerics(NamedTuple):
+    """The numbers among :class:`StepOptions` (:data:`NUMERIC_OPTIONS`) as arrays: traced data of a
+    chunk instead of constants compiled into it (dt_max_s in s, the others dimensionless)."""
+
+    max_delta_fraction: jnp.ndarray
+    delta_floor_fraction: jnp.ndarray
+    cg_tol: jnp.ndarray
+    regularisation: jnp.ndarray
+    max_dln_delta: jnp.ndarray
+    max_dln_ratio: jnp.ndarray
+    dt_max_s: jnp.ndarray
+
+
+def step_numerics(opts: StepOptions, dtype=jnp.float64) -> StepNumerics:
+    """The numeric options of ``opts``, as arrays for :class:`RunData` ``numerics``."""
+    return StepNumerics(*(jnp.asarray(getattr(opts, k), dtype) for k in NUMERIC_OPTIONS))
+
+
+def compiled_options(opts: StepOptions) -> StepOptions:
+    """``opts`` with its numeric options at their defaults: what a chunk that reads them from
+    :class:`RunData` ``numerics`` is compiled for (one chunk for every value of them)."""
+    return opts._replace(**{k: StepOptions._field_defaults[k] for k in NUMERIC_OPTIONS})
+
+
 class RunData(NamedTuple):
     """Per-run arrays that are not differentiated (SI units).
 
@@ -121,6 +152,8 @@ class RunData(NamedTuple):
     opened_outside: ever-touching pairs that are no longer in the list (host count);
     gas_closure_density (1), gas_closure_pressure (Pa): trapped gas in closed pores
     (:mod:`jaxsinter.core.gas`); None (the default) = no gas, the step without the gas term.
+    numerics: the step's numeric options (:func:`step_numerics`, traced); None (the default) = the
+    values of the StepOptions the step was made with, compiled in.
     """
 
     radii: jnp.ndarray
@@ -139,6 +172,7 @@ class RunData(NamedTuple):
     opened_outside: jnp.ndarray
     gas_closure_density: jnp.ndarray | None = None
     gas_closure_pressure: jnp.ndarray | None = None
+    numerics: StepNumerics | None = None
 
 
 class State(NamedTuple):
@@ -208,6 +242,7 @@ def make_step(opts: StepOptions):
         frozen = aux.frozen | skin_exhausted(state.s, state.H, aux.s_ref, aux.H_ref, data.r_contact, data.skin)
         done = aux.done | (rho >= data.rho_stop) | (state.t >= data.t_end)
         idle = done | frozen
+        num = opts if data.numerics is None else data.numerics  # the numeric options, by name
 
         ratio = jnp.exp(lnD - ln_ref)
         pp = params.pair
@@ -223,9 +258,9 @@ def make_step(opts: StepOptions):
         dlnD_dT = jnp.abs(pp.Q_b[0, 0] / (R_GAS * T**2) - 1.0 / T)
         dln_ratio_dT = jnp.max(jnp.abs(pp.Q_b - pp.Q_b[0, 0])) / (R_GAS * T**2)
         aslope = jnp.abs(slope)
-        dt_T1 = jnp.where(aslope * dlnD_dT > 0, opts.max_dln_delta / jnp.where(aslope * dlnD_dT > 0, aslope * dlnD_dT, 1.0), jnp.inf)
+        dt_T1 = jnp.where(aslope * dlnD_dT > 0, num.max_dln_delta / jnp.where(aslope * dlnD_dT > 0, aslope * dlnD_dT, 1.0), jnp.inf)
         dt_T2 = jnp.where(aslope * dln_ratio_dT > 0,
-                          opts.max_dln_ratio / jnp.where(aslope * dln_ratio_dT > 0, aslope * dln_ratio_dT, 1.0), jnp.inf)
+                          num.max_dln_ratio / jnp.where(aslope * dln_ratio_dT > 0, aslope * dln_ratio_dT, 1.0), jnp.inf)
         later = data.strain_rate_t > state.t
         t_next_rate = jnp.min(jnp.where(later, data.strain_rate_t, jnp.inf))
         t_next = jnp.minimum(t_next, t_next_rate)
@@ -240,7 +275,7 @@ def make_step(opts: StepOptions):
             return tau / 6.0 * (D_at(0.0) + 4.0 * D_at(0.5 * tau) + D_at(tau))
 
         n_active = jnp.sum(c.active)
-        eps = rp.regularisation(c, N, opts.regularisation)
+        eps = rp.regularisation(c, N, num.regularisation)
         sigma_ext = data.sigma_ext
         if data.gas_closure_pressure is not None:  # closed-pore gas: a tension on the free diagonal
             sigma_ext = sigma_ext + gas.gas_stress_voigt(rho, data.gas_closure_density, data.gas_closure_pressure,
@@ -253,14 +288,14 @@ def make_step(opts: StepOptions):
         b = rp.Unknowns(b.w - k_fixed.w, b.spin - k_fixed.spin, (b.e - k_fixed.e) * data.free_mask)
         aggregates = rp.cell_bins(state.s, opts.coarse_bins) if opts.coarse_bins else None
         u_free, info = rp.solve_rates(c, b, aux.u, N, L_ref, eps, data.free_mask, opts.rotations,
-                                      opts.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations, pairs.ends,
+                                      num.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations, pairs.ends,
                                       aggregates)
         u = rp.Unknowns(u_free.w, u_free.spin, u_free.e * data.free_mask + e_fixed)
 
         # step length from geometry, in Theta
         g = rp.contact_velocity(u, c, L_ref, opts.rotations)
         ddelta = -rp.dot3(g, c.n)
-        pair_limits = geometric_limits(ddelta, c, floor_radius, opts.max_delta_fraction, opts.delta_floor_fraction,
+        pair_limits = geometric_limits(ddelta, c, floor_radius, num.max_delta_fraction, num.delta_floor_fraction,
                                        opts.gaps_close_freely)
         k_pair = jnp.argmin(pair_limits)
         dtheta_pair = pair_limits[k_pair]
@@ -279,12 +314,12 @@ def make_step(opts: StepOptions):
         dg = dg * dth / simpson(dg)
         dg = dg * dth / simpson(dg)
         dt_geo = jnp.where(finite, dg, jnp.inf)
-        limits = jnp.stack([dt_geo, dt_T1, dt_T2, dt_break, dt_stop, jnp.asarray(opts.dt_max_s, dtype),
-                            growth.max_step(opts.max_dln_delta)])
+        limits = jnp.stack([dt_geo, dt_T1, dt_T2, dt_break, dt_stop, jnp.asarray(num.dt_max_s, dtype),
+                            growth.max_step(num.max_dln_delta)])
         dt = jnp.min(limits)
         dt = jnp.where(idle, 0.0, dt)
         limit = step_limit(jnp.argmin(limits), dtheta_pair <= dtheta_skin, c, k_pair, k_fast, ddelta, pair_coeff,
-                           data.materials, opts.delta_floor_fraction)
+                           data.materials, num.delta_floor_fraction)
         geometric = dt == dt_geo
         # geometric steps advance Theta by exactly dtheta_geo, which does not depend on the
         # Arrhenius parameters of a single mechanism (so their tangents carry no round-off)

@@ -102,10 +102,11 @@ def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], 
     near = [nbr.near_pairs(nb, st.s, st.H, p.radii_m) for nb, st, p in zip(lists, states, packings)]
     capacity = pair_capacity(max([int(np.ceil(capacity_multiplier * pr.shape[1])) for pr in near] + [int(geo.min_capacity)]))
     memory = ContactMemory(packings[0].n, capacity, initial_ever_keys or [None] * B, capacity_multiplier)
-    data = _run_data(packings, schedules, cells, stops, geo, dtype)
+    data = _run_data(packings, schedules, cells, stops, geo, options, dtype)
     batch = _initial_batch(states, lists, near, params, data, tangents, memory, options, dtype, shard)
     recorder = Recorder(packings, stops, data, options, stall, on_chunk, progress)
-    chunk_b, chunk_jvp_b = _compiled_chunks(options)
+    # one compilation for every value of the numeric options (they travel in data.numerics)
+    chunk_b, chunk_jvp_b = _compiled_chunks(engine.compiled_options(options))
     n_dev = len(jax.devices()) if shard else 1
     batch_sizes, n_rebuilds = [B], 0
     while True:
@@ -187,7 +188,8 @@ def _pad_rows(t, v, n: int):
     return np.array(t), np.array(v)
 
 
-def _run_data(packings, schedules, cells, stops, geo: NeighbourGeometry, dtype) -> list[RunData]:
+def _run_data(packings, schedules, cells, stops, geo: NeighbourGeometry, options: StepOptions,
+              dtype) -> list[RunData]:
     """Per-variant static data of the chunk: radii, schedule and strain-rate tables padded to a
     common length, stop targets, boundary conditions, neighbour geometry."""
     K = max(len(s.times_s) for s in schedules)
@@ -209,7 +211,7 @@ def _run_data(packings, schedules, cells, stops, geo: NeighbourGeometry, dtype) 
             free_mask=fm, sigma_ext=se, strain_rate=jnp.asarray(rv, dtype), strain_rate_t=jnp.asarray(rt, dtype),
             H0=jnp.asarray(pk.cell_m, dtype), r_contact=jnp.asarray(geo.r_contact_m, dtype),
             skin=jnp.asarray(geo.skin_m, dtype), opened_outside=jnp.asarray(0, jnp.int32),
-            gas_closure_density=rc, gas_closure_pressure=pc))
+            gas_closure_density=rc, gas_closure_pressure=pc, numerics=engine.step_numerics(options, dtype)))
     return out
 
 
