@@ -10,7 +10,7 @@ Layout of a run file::
     /trajectory/radii_m, materials (static);  attribute n_frames = complete frames
     /checkpoint/<name>        (F, *shape) engine state per frame, or for a variable-length entry a
                               group: slot_0, slot_1 (1-D int64) and length (F,); frame k's entry is
-                              slot_{k % 2}[:length[k]] (the last two frames' only)
+                              slot_{k % 2}, of length[k] entries (the last two frames' only)
     attributes of /: config_json (the run configuration), checkpoint_spec_json, format
 
 Every append ends with ``file.flush()`` and the counters (n_rows, n_frames) are written last, so a
@@ -18,8 +18,9 @@ run killed at any moment leaves a file whose counted rows and frames are complet
 anything past the counters. A variable-length entry is written into the slot that the last complete
 frame does not use, and no dataset is created or deleted as a run goes on (a kill during a flush
 that adds and deletes group links can leave a damaged group heap). Files that kept the entry as one
-dataset per frame are read, and converted when resumed. Resuming truncates the observables to the rows that existed when the
-last frame was saved, since the engine restarts from that frame and recomputes the rest.
+dataset per frame are read, and converted when resumed. Resuming truncates the observables to the
+rows that existed when the last frame was saved, since the engine restarts from that frame and
+recomputes the rest.
 """
 from __future__ import annotations
 
