@@ -205,10 +205,11 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
         return _simulate(meta, seeds, settings, log)
     cache.mkdir(parents=True, exist_ok=True)
     entry = {s: cache / f"master_{settings.key(meta, s)}" for s in seeds}
+    material = {s: settings.key_material(meta, s) for s in seeds}
     out, mine, held, elsewhere = {}, [], [], []
     try:
         for s in seeds:
-            mc = _cached(entry[s].with_suffix(".json"), settings.key_material(meta, s))
+            mc = _cached(entry[s].with_suffix(".json"), material[s])
             if mc is None:
                 lock = _try_lock(entry[s].with_suffix(".lock"))
                 if lock is None:
@@ -216,7 +217,7 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
                     continue
                 held.append(lock)
                 # written by another process between the two looks?
-                mc = _cached(entry[s].with_suffix(".json"), settings.key_material(meta, s))
+                mc = _cached(entry[s].with_suffix(".json"), material[s])
             if mc is not None:
                 out[s] = mc
             else:
@@ -226,7 +227,7 @@ def simulate_master_curves(meta: dict, seeds, settings: EngineSettings, log=prin
             # write then rename: a reader never sees half a file
             dest = entry[s].with_suffix(".json")
             tmp = dest.with_suffix(f".{os.getpid()}.tmp")
-            tmp.write_text(json.dumps(dict(mc.to_json(), key_material=settings.key_material(meta, s))))
+            tmp.write_text(json.dumps(dict(mc.to_json(), key_material=material[s])))
             os.replace(tmp, dest)
     finally:
         for lock in held:

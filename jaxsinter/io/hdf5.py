@@ -257,10 +257,7 @@ class RunWriter:
         ckpt = f.create_group("checkpoint")
         for name, (shape, dtype) in self.spec.items():
             if shape is VARIABLE:
-                group = ckpt.create_group(name)
-                for slot in SLOTS:
-                    _resizable(group, slot, (), np.int64, 4096)
-                _resizable(group, "length", (), np.int64, 256)
+                _create_slots(ckpt.create_group(name))
             else:
                 _resizable(ckpt, name, shape, np.dtype(dtype), 1)
 
@@ -415,6 +412,13 @@ def _last_checkpoint(f: h5py.File) -> dict[str, np.ndarray] | None:
     return out
 
 
+def _create_slots(group: h5py.Group) -> None:
+    """The empty two-slot layout of a variable-length entry: slot_0, slot_1 and length."""
+    for slot in SLOTS:
+        _resizable(group, slot, (), np.int64, 4096)
+    _resizable(group, "length", (), np.int64, 256)
+
+
 def _write_slot(group: h5py.Group, frame: int, value: np.ndarray) -> None:
     """Frame ``frame``'s variable-length entry, into the slot the frame before does not use."""
     overwrite(group, SLOTS[frame % 2], value)
@@ -436,9 +440,7 @@ def _convert_per_frame_entry(group: h5py.Group, frames: int) -> None:
     last = group[str(frames - 1)][...] if frames else np.zeros(0, np.int64)
     for key in list(group):
         del group[key]
-    for slot in SLOTS:
-        _resizable(group, slot, (), np.int64, 4096)
-    _resizable(group, "length", (), np.int64, 256)
+    _create_slots(group)
     if frames > 1:
         append_rows(group, "length", np.full(frames - 1, -1, np.int64), 0)
     if frames:
