@@ -217,3 +217,35 @@ def test_bad_coarse_bins_name_the_option(bins):
 
     with pytest.raises(InputError, match="coarse_bins"):
         rp.cell_bins(jnp.zeros((4, 3)), bins)
+
+
+def test_extrapolated_warm_start_takes_fewer_iterations_on_the_same_path():
+    """CG's first guess extrapolated from the last two steps (the default) against the last step's
+    rates (warm_start_extrapolation 0), three packings of one copper powder to density 0.68 at the
+    default cg_tol: both follow the path solved to 1e-10 to within 1e-5 relative in the time to
+    every density (ten times the tolerance of each step's solve; measured 1e-7 - 2e-6, the
+    extrapolated runs the closer), on the same steps, and the extrapolated runs take under 0.85 of
+    the iterations (measured 0.61 - 0.74; 0.71 on the dp3D packing)."""
+    from jaxsinter.core.schedule import isothermal
+    from jaxsinter.core.size_distribution import SizeDistribution
+    from jaxsinter.packing.generate import generate_packing
+    from jaxsinter.run.control import CellControl, StopCondition
+    from jaxsinter.run.simulate import simulate
+
+    dist = SizeDistribution.lognormal(35.0, 0.35, truncate_um=(15.0, 63.0))
+    pr = P.params_from_materials([P.COPPER], T_ref_K=1323.0, eta=0.01)
+    levels = np.linspace(0.63, 0.675, 30)
+    for seed in (31, 32, 33):
+        pk = generate_packing(dist, n=60, relative_density=0.62, seed=seed)
+        runs = {}
+        for key, x, tol in (("extrapolated", 1.0, 1e-6), ("last", 0.0, 1e-6), ("converged", 0.0, 1e-10)):
+            runs[key] = simulate(pk, pr, isothermal(1323.0, 1e9), CellControl.free(), StopCondition(density=0.68),
+                                 StepOptions(chunk_steps=100, warm_start_extrapolation=x, cg_tol=tol)).observables
+        t_ref = np.interp(levels, runs["converged"]["relative_density"], runs["converged"]["time_s"])
+        for key in ("extrapolated", "last"):
+            o = runs[key]
+            assert len(o["time_s"]) == len(runs["converged"]["time_s"]), (seed, key)
+            err = np.max(np.abs(np.interp(levels, o["relative_density"], o["time_s"]) / t_ref - 1.0))
+            assert err < 1e-5, (seed, key, err)
+        ratio = np.mean(runs["extrapolated"]["cg_iterations"][:-1]) / np.mean(runs["last"]["cg_iterations"][:-1])
+        assert ratio < 0.85, (seed, ratio)

@@ -5,7 +5,11 @@
     through the command line from process start, with the compilation cache off, empty and filled
     (:func:`cli_rows`);
 (b) cost per particle-step (ns) and per 0.01 of densification for N = 400, 3 200 and 25 600
-    (the dp3D packing tiled 1x, 2x2x2 and 4x4x4: the same local structure at every size);
+    (the dp3D packing tiled 1x, 2x2x2 and 4x4x4: the same local structure at every size), from the
+    green packing and from the packing of the run to density 0.75 (the first steps grow necks from
+    the packing's overlaps, the later ones follow the smooth path), with CG started from the rates
+    extrapolated from the last two steps (the default) and from the last step's rates, as a ratio
+    measured in one process (:func:`cost_rows`);
 (c) one contact-force evaluation and one CG matrix-vector product (the product CG runs: the
     particles' Schur complement of :func:`rate_problem.make_particle_operator`) against a plain jax-md
     soft-sphere force evaluation on an OrderedSparse neighbour list at the same N, as ratios;
@@ -293,6 +297,36 @@ def cli_rows(until: str = "density>=0.90") -> list:
     return rows
 
 
+def cost_rows(pk: Packing, pr, sizes) -> list:
+    """(b): per tiling k, the cost per particle-step of 100 steps (40 at k = 4) at the default options
+    without rotations, and the same steps with CG started from the last step's rates
+    (``warm_start_extrapolation`` 0) instead of the line through the last two: one compiled chunk
+    (the extrapolation is data), the two run alternately twice, best of two each."""
+    per = []
+    for k in sizes:
+        big = tile(pk, k)
+        steps = 100 if k < 4 else 40
+        stop = StopCondition(density=0.99, max_steps=steps)
+        walls, res = {1.0: [], 0.0: []}, {}
+        simulate(big, pr, isothermal(T_1100C, 1e5), CellControl.free(), stop,
+                 StepOptions(rotations=False, chunk_steps=steps))  # compile
+        for x in (1.0, 0.0, 1.0, 0.0):
+            t = time.perf_counter()
+            res[x] = simulate(big, pr, isothermal(T_1100C, 1e5), CellControl.free(), stop,
+                              StepOptions(rotations=False, chunk_steps=steps, warm_start_extrapolation=x))
+            walls[x].append(time.perf_counter() - t)
+        row = {"N": big.n, "steps": res[1.0].n_steps}
+        for x, label in ((1.0, ""), (0.0, "_last_step_start")):
+            o, wall = res[x].observables, min(walls[x])
+            drho = float(o["relative_density"][-1] - o["relative_density"][0])
+            row.update({f"wall_s{label}": wall, f"ns_per_particle_step{label}": wall / (res[x].n_steps * big.n) * 1e9,
+                        f"s_per_0.01_densification{label}": wall / (drho / 0.01) if drho > 0 else None,
+                        f"mean_cg_iterations{label}": float(o["cg_iterations"][:-1].mean())})
+        row["cost_ratio_extrapolated_to_last_step_start"] = row["wall_s"] / row["wall_s_last_step_start"]
+        per.append(row)
+    return per
+
+
 def run(quick: bool = False) -> dict:
     from ..io.dp3d import read_coordinates
 
@@ -313,24 +347,10 @@ def run(quick: bool = False) -> dict:
                      "time_to_0.90_s": float(np.interp(0.90, o["relative_density"], o["time_s"]))})
     out["dp3d_400_to_0.90"] = runs
     out["cli_dp3d_400_to_0.90"] = cli_rows()
-    # (b)
-    sizes = (1, 2) if quick else (1, 2, 4)
-    per = []
-    for k in sizes:
-        big = tile(pk, k)
-        steps = 100 if k < 4 else 40
-        opts_b = StepOptions(rotations=False, chunk_steps=steps)
-        stop = StopCondition(density=0.99, max_steps=steps)
-        simulate(big, pr, isothermal(T_1100C, 1e5), CellControl.free(), stop, opts_b)  # compile
-        t = time.perf_counter()
-        res = simulate(big, pr, isothermal(T_1100C, 1e5), CellControl.free(), stop, opts_b)
-        wall = time.perf_counter() - t
-        drho = float(res.observables["relative_density"][-1] - res.observables["relative_density"][0])
-        per.append({"N": big.n, "steps": res.n_steps, "wall_s": wall,
-                    "ns_per_particle_step": wall / (res.n_steps * big.n) * 1e9,
-                    "s_per_0.01_densification": wall / (drho / 0.01) if drho > 0 else None,
-                    "mean_cg_iterations": float(res.observables["cg_iterations"][:-1].mean())})
-    out["cost_per_particle_step"] = per
+    # (b), from the green packing and from the packing at density 0.75 of a run to it
+    out["cost_per_particle_step"] = cost_rows(pk, pr, (1, 2) if quick else (1, 2, 4))
+    mid = simulate(pk, pr, isothermal(T_1100C, 1e5), CellControl.free(), StopCondition(density=0.75), opts).final_packing
+    out["cost_per_particle_step_from_0.75"] = cost_rows(mid, pr, (1, 2) if quick else (1, 2, 4))
     # (c)
     out["kernels"] = [kernel_ratios(tile(pk, k), jnp.float32) for k in sizes] + \
                      [kernel_ratios(pk, jnp.float64)]

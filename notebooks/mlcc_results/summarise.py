@@ -24,6 +24,25 @@ def load(folder=HERE, prefix=""):
     return runs
 
 
+def sweep_runs(path):
+    """The finished variants of a ``jaxsinter sweep`` file (L20.toml's sweeps; a sweep still running
+    is read without its file lock) as rows of :func:`table`: constrained film, no additive; green
+    = the discontinuity of its first chunk row (the film before any step)."""
+    import h5py
+
+    runs = []
+    with h5py.File(path, "r", locking=False) as f:
+        rates, seeds = f["variants/heating_rate"][()], f["variants/seed"][()]
+        for b in range(int(f.attrs["n_variants"])):
+            g = f[f"runs/{b}"]
+            if not bool(g.attrs["done"]):
+                continue
+            runs.append(dict(seed=int(seeds[b]), rate=float(rates[b]), cell="bt", additive=0.0, additive_model="none",
+                             discontinuity=float(g.attrs["discontinuity"]), green=float(g["chunks/discontinuity"][0]),
+                             steps=int(g.attrs["n_steps"]), holes=int(g.attrs["n_holes"])))
+    return runs
+
+
 def run_tag(r):
     """File stem of a run (run_variant.py): s{seed}_r{rate}_{cell}_a{additive} for explicit
     additive particles and for runs without additive, ..._n{additive} for the sub-grid additive."""
@@ -159,6 +178,12 @@ if __name__ == "__main__":
     for r in rows20:
         print(f"20 um: {r['cell']:5s} {r['rate']:5g} K/min: {100 * r['mean']:.2f} ± {100 * r['std']:.2f} % "
               f"(seeds {r['seeds']}; green {100 * r['green_mean']:.2f} %; values {[round(100 * v, 2) for v in r['values']]})")
+    # the heating-rate study's sweeps (L20.toml: films trimmed to one particle count, not the films above)
+    for path in sorted(glob.glob(os.path.join(HERE, "L20_r*.h5"))):
+        for r in table(sweep_runs(path)):
+            print(f"20 um sweep {os.path.basename(path)}: {r['rate']:5g} K/min: {100 * r['mean']:.2f} ± "
+                  f"{100 * r['std']:.2f} % (seeds {r['seeds']}; green {100 * r['green_mean']:.2f} %; "
+                  f"values {[round(100 * v, 2) for v in r['values']]})")
     by_rate = {r["rate"]: dict(zip(r["seeds"], r["values"])) for r in rows20 if r["cell"] == "bt"}
     if 5.0 in by_rate and 50.0 in by_rate:
         lo, hi = by_rate[5.0], by_rate[50.0]
