@@ -349,7 +349,8 @@ def run(quick: bool = False) -> dict:
     out["cli_dp3d_400_to_0.90"] = cli_rows()
     # (b), from the green packing and from the packing at density 0.75 of a run to it
     out["cost_per_particle_step"] = cost_rows(pk, pr, (1, 2) if quick else (1, 2, 4))
-    mid = simulate(pk, pr, isothermal(T_1100C, 1e5), CellControl.free(), StopCondition(density=0.75), opts).final_packing
+    mid = simulate(pk, pr, isothermal(T_1100C, 1e5), CellControl.free(), StopCondition(density=0.75),
+                   opts).final_packing
     out["cost_per_particle_step_from_0.75"] = cost_rows(mid, pr, (1, 2) if quick else (1, 2, 4))
     # (c)
     out["kernels"] = [kernel_ratios(tile(pk, k), jnp.float32) for k in sizes] + \

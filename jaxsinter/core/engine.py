@@ -294,7 +294,8 @@ def make_step(opts: StepOptions):
         k_fixed = rp.prescribed_rows(e_fixed, c, N, L_ref, eps[1], opts.rotations)
         b = rp.Unknowns(b.w - k_fixed.w, b.spin - k_fixed.spin, (b.e - k_fixed.e) * data.free_mask)
         aggregates = rp.cell_bins(state.s, opts.coarse_bins) if opts.coarse_bins else None
-        u_free, info = rp.solve_rates(c, b, warm_start(aux, num.warm_start_extrapolation), N, L_ref, eps, data.free_mask, opts.rotations,
+        x0 = warm_start(aux, num.warm_start_extrapolation)
+        u_free, info = rp.solve_rates(c, b, x0, N, L_ref, eps, data.free_mask, opts.rotations,
                                       num.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations, pairs.ends,
                                       aggregates)
         u = rp.Unknowns(u_free.w, u_free.spin, u_free.e * data.free_mask + e_fixed)
@@ -496,9 +497,9 @@ def warm_start(aux: Aux, extrapolation) -> rp.Unknowns:
     rates, 0 = the last step's rates). The rates change smoothly along the path, so the line's
     error is second order in the step where u_n's is first order: on the dp3D copper packing to
     0.90 (no rotations) CG takes 13.5 instead of 19.0 iterations per step, with rotations to 0.75
-    18.6 instead of 24.0, on the same steps (tests/test_engine_solver.py compares such runs against the path solved to 1e-10). A
-    poor guess costs iterations, not accuracy: CG stops on its residual, and starts from zero
-    instead when the guess is worse than zero."""
+    18.6 instead of 24.0, on the same steps (tests/test_engine_solver.py compares such runs with
+    the path solved to 1e-10). A poor guess costs iterations, not accuracy: CG stops on its
+    residual, and starts from zero instead when the guess is worse than zero."""
     x = jnp.where(aux.steps >= 2, extrapolation, 0.0)
     return jax.tree_util.tree_map(lambda a, p: a + x * (a - p), aux.u, aux.u_prev)
 
