@@ -348,10 +348,11 @@ def run(quick: bool = False) -> dict:
     out["dp3d_400_to_0.90"] = runs
     out["cli_dp3d_400_to_0.90"] = cli_rows()
     # (b), from the green packing and from the packing at density 0.75 of a run to it
-    out["cost_per_particle_step"] = cost_rows(pk, pr, (1, 2) if quick else (1, 2, 4))
+    sizes = (1, 2) if quick else (1, 2, 4)
+    out["cost_per_particle_step"] = cost_rows(pk, pr, sizes)
     mid = simulate(pk, pr, isothermal(T_1100C, 1e5), CellControl.free(), StopCondition(density=0.75),
                    opts).final_packing
-    out["cost_per_particle_step_from_0.75"] = cost_rows(mid, pr, (1, 2) if quick else (1, 2, 4))
+    out["cost_per_particle_step_from_0.75"] = cost_rows(mid, pr, sizes)
     # (c)
     out["kernels"] = [kernel_ratios(tile(pk, k), jnp.float32) for k in sizes] + \
                      [kernel_ratios(pk, jnp.float64)]
