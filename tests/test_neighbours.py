@@ -1,5 +1,7 @@
 """The engine's pair lists: the jax-md list cut to the pairs within a skin of contact
 (jaxsinter.run.neighbours.near_pairs), checked against brute force over every pair."""
+import dataclasses
+
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -111,3 +113,49 @@ def test_runs_that_differ_only_in_numeric_options_share_one_compiled_chunk(monke
     compiled_in = run(finer)
     for k in ("time_s", "relative_density", "cg_iterations"):
         np.testing.assert_allclose(b[k], compiled_in[k], rtol=1e-12, err_msg=k)
+
+
+def test_second_run_of_one_geometry_traces_nothing_and_lists_the_same_pairs():
+    """jax-md jits its list-building functions inside each ``neighbor_list`` call and gives every
+    allocation new cell-list functions, which key the compiled rebuild: a run used to trace and
+    compile its allocation and its first rebuild afresh (0.79 s and 1.1 s on the dp3D packing).
+    Runs of one geometry now share them (neighbours.list_functions, shared_cell_list): a second
+    Neighbours of that geometry allocates and rebuilds without tracing anything (jax.monitoring's
+    trace events: a trace precedes every compilation or persistent-cache lookup), and its lists,
+    allocated and rebuilt on a moved and sheared cell, hold exactly the pairs of jax-md's own
+    unshared functions."""
+    import jax
+    from jax_md import partition
+
+    rng = np.random.default_rng(5)
+    N = 200
+    radii = np.exp(rng.normal(0.0, 0.3, N))
+    L = np.cbrt(4 / 3 * np.pi * np.sum(radii**3) / 0.6)
+    H = np.diag([L, L, L])
+    s = jnp.asarray(rng.random((N, 3)))
+    s_moved = jnp.mod(s + 0.01 * jnp.asarray(rng.standard_normal((N, 3))), 1.0)
+    H_moved = jnp.asarray(H @ np.array([[0.97, 0.02, 0.0], [0.0, 0.97, 0.0], [0.0, 0.0, 0.98]]))
+    rc, skin = 2 * radii.max() * (1 + 1e-6), 0.3 * radii.mean()
+
+    def lists(nbr):
+        nb = nbr.allocate(s, jnp.asarray(H), radii)
+        return nb, nbr.rebuild(s_moved, H_moved, nb, radii)
+
+    lists(Neighbours(DISPLACEMENT, H, rc, skin, 1.5, jnp.float64))
+    traces = []
+    jax.monitoring.register_event_duration_secs_listener(
+        lambda event, *_a, **_k: traces.append(event) if event == "/jax/core/compile/jaxpr_trace_duration" else None)
+    try:
+        shared = lists(Neighbours(DISPLACEMENT, 1.1 * H, rc, skin, 1.5, jnp.float64))  # another H0: not in the key
+    finally:
+        jax.monitoring.clear_event_listeners()
+    assert traces == []
+
+    own = partition.neighbor_list(DISPLACEMENT, jnp.asarray(H), r_cutoff=jnp.asarray(rc), dr_threshold=jnp.asarray(skin),
+                                  fractional_coordinates=True, format=partition.OrderedSparse, capacity_multiplier=1.5)
+    nb = own.allocate(s, box=jnp.asarray(H))
+    forced = dataclasses.replace(nb, reference_position=jnp.mod(s_moved + 0.5, 1.0))
+    for mine, theirs in zip(shared, (nb, own.update(s_moved, forced, box=H_moved))):
+        assert not bool(theirs.did_buffer_overflow)
+        assert _keys(np.asarray(mine.idx)[:, np.asarray(mine.idx)[0] < N], N) == \
+            _keys(np.asarray(theirs.idx)[:, np.asarray(theirs.idx)[0] < N], N)

@@ -46,30 +46,77 @@ class NeighbourGeometry:
         return dataclasses.replace(self, min_capacity=int(np.ceil(multiplier * most)) + 16)
 
 
+_LIST_FUNCTIONS: dict = {}
+_CELL_LIST_FUNCTIONS: dict = {}
+_KEPT = 256  # geometries kept per table (oldest dropped first): a process's runs rarely have more
+
+
+def _memo(table: dict, key, make):
+    if key not in table:
+        if len(table) >= _KEPT:
+            table.pop(next(iter(table)))
+        table[key] = make()
+    return table[key]
+
+
+def list_functions(displacement, H0, r_contact, skin, capacity_multiplier, dtype, disable_cell_list: bool):
+    """jax-md's neighbour-list functions for one geometry (cutoff r_contact m, skin m), made once
+    per process and shared by every run with that geometry.
+
+    jax-md jits its candidate and pruning functions inside ``partition.neighbor_list``, with the
+    cutoff as a constant: a fresh set per run compiled them again on every allocation (0.79 s of
+    a 1.13 s, 100-step run of the 400-particle dp3D packing, measured). ``H0`` is only jax-md's
+    default box for calls without ``box=``, which :class:`Neighbours` never makes, so it is not
+    part of the key."""
+    key = (displacement, float(r_contact), float(skin), float(capacity_multiplier), jnp.dtype(dtype).name,
+           bool(disable_cell_list))
+    return _memo(_LIST_FUNCTIONS, key, lambda: partition.neighbor_list(
+        displacement, jnp.asarray(H0, dtype), r_cutoff=jnp.asarray(r_contact, dtype),
+        dr_threshold=jnp.asarray(skin, dtype), fractional_coordinates=True, format=partition.OrderedSparse,
+        capacity_multiplier=capacity_multiplier, disable_cell_list=disable_cell_list))
+
+
+def shared_cell_list(nb, capacity_multiplier):
+    """``nb`` with its cell-list functions replaced by the process-wide ones of its cell size.
+
+    jax-md makes new cell-list functions at every allocation (``partition.cell_list(1.0,
+    cell_size, capacity_multiplier)`` in fractional coordinates) and keeps them in the list's
+    static fields, which key the compiled rebuild: every run's first rebuild compiled it again
+    (1.1 s for the dp3D packing, measured). The same arguments give the same functions, so one
+    set per (cell size, multiplier) serves every list with that cell size."""
+    if nb.cell_list_fn is None:
+        return nb
+    size = np.asarray(nb.cell_size)
+    key = (size.dtype.str, size.shape, size.tobytes(), float(capacity_multiplier))
+    fns = _memo(_CELL_LIST_FUNCTIONS, key, lambda: partition.cell_list(1.0, nb.cell_size, capacity_multiplier))
+    return dataclasses.replace(nb, cell_list_fn=fns)
+
+
+# one compiled rebuild per list layout, shared by all runs (jit keys on the list's static fields)
+_update = jax.jit(lambda s, nb, H: nb.update(s, box=H))
+
+
 class Neighbours:
     """Per-variant jax-md neighbour lists padded to a common capacity (host object)."""
 
     def __init__(self, displacement, H0, r_contact, skin, capacity_multiplier, dtype):
-        make = lambda disable: partition.neighbor_list(
-            displacement, jnp.asarray(H0, dtype), r_cutoff=jnp.asarray(r_contact, dtype),
-            dr_threshold=jnp.asarray(skin, dtype), fractional_coordinates=True,
-            format=partition.OrderedSparse, capacity_multiplier=capacity_multiplier, disable_cell_list=disable)
-        self.fns = make(False)
-        self._make = make
+        self._make = lambda disable: list_functions(displacement, H0, r_contact, skin, capacity_multiplier,
+                                                    dtype, disable)
+        self.fns = self._make(False)
+        self.capacity_multiplier = float(capacity_multiplier)
         self.skin = float(skin)
         self.reallocations = 0
         self.brute_force = False
-        self._update = jax.jit(lambda s, nb, H: nb.update(s, box=H))
 
     def allocate(self, s, H, radii):
         """Allocate on the host; checked against a KD-tree so that no contact is ever missing."""
-        nb = self.fns.allocate(s, box=H)
+        nb = shared_cell_list(self.fns.allocate(s, box=H), self.capacity_multiplier)
         if nb.did_buffer_overflow:
             raise NeighborListError("neighbour list overflowed at allocation")
         if not self.brute_force and not holds(s, H, nb, radii):
             # never drop contacts: fall back to jax-md's O(N^2) candidate search
             self.fns, self.brute_force = self._make(True), True
-            nb = self.fns.allocate(s, box=H)
+            nb = shared_cell_list(self.fns.allocate(s, box=H), self.capacity_multiplier)
         if not holds(s, H, nb, radii):
             raise NeighborListError("neighbour list misses overlapping pairs even without a cell list")
         return nb
@@ -77,7 +124,7 @@ class Neighbours:
     def rebuild(self, s, H, nb, radii):
         """Forced rebuild: jax-md's own skin test ignores cell deformation in fractional mode."""
         forced = dataclasses.replace(nb, reference_position=jnp.mod(s + 0.5, 1.0))
-        new = self._update(s, forced, H)
+        new = _update(s, forced, H)
         # Not checked: new.malformed_box. jax-md 0.2.29 sets MALFORMED_BOX when the box *is* upper
         # triangular (inverted predicate in neighbor_list_fn); our cell is upper triangular by construction.
         if bool(new.did_buffer_overflow) or bool(new.cell_size_too_small):
