@@ -481,7 +481,6 @@ def make_particle_operator(c: Contacts, n_particles: int, L_ref, eps, free_mask,
     E_inv = jnp.linalg.inv(cell_block(c, L_ref, eps_cell, free_mask))
     E_free = E_inv * free_mask[:, None] * free_mask[None, :]
     Binv = particle_blocks(c, N, eps_p, rotations)
-    d = 6 if rotations else 3
 
     def damp(g):
         return ct * g + (dcn * dot3(g, n)) * n
