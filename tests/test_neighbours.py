@@ -143,12 +143,16 @@ def test_second_run_of_one_geometry_traces_nothing_and_lists_the_same_pairs():
 
     lists(Neighbours(DISPLACEMENT, H, rc, skin, 1.5, jnp.float64))
     traces = []
-    jax.monitoring.register_event_duration_secs_listener(
-        lambda event, *_a, **_k: traces.append(event) if event == "/jax/core/compile/jaxpr_trace_duration" else None)
+
+    def listen(event, *_args, **_kwargs):
+        if event == "/jax/core/compile/jaxpr_trace_duration":
+            traces.append(event)
+
+    jax.monitoring.register_event_duration_secs_listener(listen)
     try:
         shared = lists(Neighbours(DISPLACEMENT, 1.1 * H, rc, skin, 1.5, jnp.float64))  # another H0: not in the key
     finally:
-        jax.monitoring.clear_event_listeners()
+        jax.monitoring.unregister_event_duration_listener(listen)
     assert traces == []
 
     own = partition.neighbor_list(DISPLACEMENT, jnp.asarray(H), r_cutoff=jnp.asarray(rc), dr_threshold=jnp.asarray(skin),

@@ -108,15 +108,18 @@ class Neighbours:
         self.reallocations = 0
         self.brute_force = False
 
+    def _allocate_list(self, s, H):
+        return shared_cell_list(self.fns.allocate(s, box=H), self.capacity_multiplier)
+
     def allocate(self, s, H, radii):
         """Allocate on the host; checked against a KD-tree so that no contact is ever missing."""
-        nb = shared_cell_list(self.fns.allocate(s, box=H), self.capacity_multiplier)
+        nb = self._allocate_list(s, H)
         if nb.did_buffer_overflow:
             raise NeighborListError("neighbour list overflowed at allocation")
         if not self.brute_force and not holds(s, H, nb, radii):
             # never drop contacts: fall back to jax-md's O(N^2) candidate search
             self.fns, self.brute_force = self._make(True), True
-            nb = shared_cell_list(self.fns.allocate(s, box=H), self.capacity_multiplier)
+            nb = self._allocate_list(s, H)
         if not holds(s, H, nb, radii):
             raise NeighborListError("neighbour list misses overlapping pairs even without a cell list")
         return nb
