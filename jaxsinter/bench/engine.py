@@ -24,9 +24,9 @@
     :class:`rate_problem.PairList` against a scatter-add: one compiled chunk of 20 warm steps on the
     tiled dp3D packing run with both forms of the same list, alternately, best of 4 (a ratio measured
     in one process);
-(h) XLA's fusion emitters: one chunk of the tiled dp3D packing compiled with the default (MLIR) and
-    with the older emitters, compilation and warm wall per step run alternately in one process
-    (:func:`emitter_rows`: why the engine keeps XLA's default).
+(h) XLA's compiler options: one chunk of the tiled dp3D packing compiled as the driver compiles it,
+    with XLA's defaults and with the older fusion emitters, compilation and warm wall per step run
+    alternately in one process (:func:`compiler_rows`: why the driver compiles as it does).
 """
 from __future__ import annotations
 
@@ -218,6 +218,7 @@ def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, re
     """(g): per (tiling k, rotations), the wall of a warm chunk with the ends table over that with the scatter."""
     from ..core import engine
     from ..io.dp3d import read_coordinates
+    from ..run.simulate import CHUNK_COMPILER_OPTIONS
 
     rows = []
     for k, rot in cases:
@@ -225,7 +226,8 @@ def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, re
         N = pk.n
         state, pr, data, with_ends = _chunk_inputs(pk, rot, ends=True)
         forms = {"scatter": rp.PairList(with_ends.idx), "ends_table": with_ends}
-        chunk = jax.jit(engine.make_chunk(StepOptions(rotations=rot, neck_bending=rot, chunk_steps=steps)))
+        chunk = jax.jit(engine.make_chunk(StepOptions(rotations=rot, neck_bending=rot, chunk_steps=steps)),
+                        compiler_options=CHUNK_COMPILER_OPTIONS)
         state, aux, _ = chunk(state, engine.initial_aux(state, with_ends.idx.shape[1], jnp.float64, rot), pr, data,
                               forms["scatter"])
         calls = {name: functools.partial(chunk, state, aux, pr, data, pairs) for name, pairs in forms.items()}
@@ -238,35 +240,72 @@ def pair_sum_rows(cases=((2, False), (4, False), (2, True)), steps: int = 20, re
     return rows
 
 
-def emitter_rows(cases=((1, False), (1, True), (2, False), (2, True)), steps: int = 40, repeats: int = 4) -> list:
-    """(h): per (tiling k, rotations), one chunk compiled with XLA:CPU's default (MLIR) fusion
-    emitters and with its older ones (compiler option ``xla_cpu_use_fusion_emitters=False``): the
-    first call (compilation and one chunk, s), the warm wall per step (best of ``repeats``, the two
-    run alternately from the same state), their ratio, and the largest difference of the final
-    fractional positions. The ends table as the driver uses it (from ``ENDS_TABLE_MIN_PARTICLES`` on).
-    The engine keeps the default: the older emitters compile 1-2 s faster but ran the chunk
-    1.2-1.6x slower at N = 400 and 3 200 (2 CPU cores, jaxlib 0.10.2)."""
+def _chunk_case(k: int, rot: bool, steps: int):
+    """(chunk, args) of row (h): the tiled dp3D packing at tiling k, its pair list as the driver builds it."""
     from ..core import engine
     from ..io.dp3d import read_coordinates
     from ..run.simulate import ENDS_TABLE_MIN_PARTICLES
 
+    pk = tile(read_coordinates(DP3D), k)
+    state, pr, data, pairs = _chunk_inputs(pk, rot, ends=pk.n >= ENDS_TABLE_MIN_PARTICLES)
+    chunk = engine.make_chunk(StepOptions(rotations=rot, neck_bending=rot, chunk_steps=steps))
+    return chunk, (state, engine.initial_aux(state, pairs.idx.shape[1], jnp.float64, rot), pr, data, pairs)
+
+
+def compile_seconds(k: int, rot: bool, steps: int, options_json: str) -> None:
+    """Print the seconds of ``lower().compile()`` of the chunk of :func:`_chunk_case` with these XLA
+    options (JSON): run in a fresh process by :func:`compiler_rows`, so that no compilation before
+    it (kernels XLA keeps within a process) shortens it."""
+    import json
+
+    jax.config.update("jax_enable_x64", True)
+    chunk, args = _chunk_case(k, rot, steps)
+    lowered = jax.jit(chunk, compiler_options=json.loads(options_json)).lower(*args)
+    t = time.perf_counter()
+    lowered.compile()
+    print(time.perf_counter() - t)
+
+
+def compiler_rows(cases=((1, False), (1, True), (2, False), (2, True)), steps: int = 40, repeats: int = 4) -> list:
+    """(h): per (tiling k, rotations), one chunk compiled three ways: as the driver compiles it
+    (``run.simulate.CHUNK_COMPILER_OPTIONS``: XLA's tree-reduction rewrite off), with XLA:CPU's
+    defaults, and as the driver but with XLA's older fusion emitters
+    (``xla_cpu_use_fusion_emitters=False``). Per way: the compilation (s, ``lower().compile()`` in a
+    fresh process, no persistent cache), the warm wall per step (best of ``repeats``, the three run
+    alternately from the same state in this process), its ratio to the driver's, and the largest
+    difference of the final fractional positions from the driver's. The ends table as the driver
+    uses it (from ``ENDS_TABLE_MIN_PARTICLES`` on). The engine keeps the MLIR emitters: the older
+    ones compiled 1-2 s faster but ran the chunk 1.2-1.6x slower at N = 400 and 3 200 (2 CPU cores,
+    jaxlib 0.10.2)."""
+    import json
+    import subprocess
+    import sys
+
+    from ..run.compilation_cache import ENV
+    from ..run.simulate import CHUNK_COMPILER_OPTIONS
+
+    ways = {"driver": CHUNK_COMPILER_OPTIONS, "xla_default": {},
+            "legacy_emitters": {**CHUNK_COMPILER_OPTIONS, "xla_cpu_use_fusion_emitters": False}}
     rows = []
     for k, rot in cases:
-        pk = tile(read_coordinates(DP3D), k)
-        state, pr, data, pairs = _chunk_inputs(pk, rot, ends=pk.n >= ENDS_TABLE_MIN_PARTICLES)
-        chunk = engine.make_chunk(StepOptions(rotations=rot, neck_bending=rot, chunk_steps=steps))
-        aux = engine.initial_aux(state, pairs.idx.shape[1], jnp.float64, rot)
-        jits = {"mlir": jax.jit(chunk), "legacy": jax.jit(chunk, compiler_options={"xla_cpu_use_fusion_emitters": False})}
-        calls = {name: functools.partial(f, state, aux, pr, data, pairs) for name, f in jits.items()}
-        compile_s, best, outs = _alternately(calls, repeats)
-        out = outs["mlir"]
-        ds = np.asarray(outs["legacy"][0].s) - np.asarray(out[0].s)
-        rows.append({"N": pk.n, "rotations": rot, "steps": steps,
-                     "mean_cg_iterations": float(out[2]["cg_iterations"].mean()),
-                     **{f"{name}_first_call_s": v for name, v in compile_s.items()},
-                     **{f"{name}_ms_per_step": v / steps * 1e3 for name, v in best.items()},
-                     "legacy_over_mlir": best["legacy"] / best["mlir"],
-                     "max_abs_ds": float(np.max(np.abs(ds - np.round(ds))))})
+        chunk, args = _chunk_case(k, rot, steps)
+        compile_s = {}
+        for name, options in ways.items():
+            code = f"from jaxsinter.bench.engine import compile_seconds; compile_seconds({k}, {rot}, {steps}, {json.dumps(json.dumps(options))})"
+            r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                               env=dict(os.environ, **{ENV: "off"}))
+            compile_s[name] = float(r.stdout.split()[-1])
+        calls = {name: functools.partial(jax.jit(chunk, compiler_options=options), *args) for name, options in ways.items()}
+        _, best, outs = _alternately(calls, repeats)
+        out = outs["driver"]
+        row = {"N": args[0].s.shape[0], "rotations": rot, "steps": steps,
+               "mean_cg_iterations": float(out[2]["cg_iterations"].mean())}
+        for name in ways:
+            ds = np.asarray(outs[name][0].s) - np.asarray(out[0].s)
+            row.update({f"{name}_compile_s": compile_s[name], f"{name}_ms_per_step": best[name] / steps * 1e3,
+                        f"{name}_over_driver": best[name] / best["driver"],
+                        f"{name}_max_abs_ds": float(np.max(np.abs(ds - np.round(ds))))})
+        rows.append(row)
     return rows
 
 
@@ -363,7 +402,7 @@ def run(quick: bool = False) -> dict:
         out["copper_n120_to_0.95"] = copper_row()
     out["pair_sum_ends_table_vs_scatter"] = pair_sum_rows(((2, False), (2, True)) if quick else
                                                          ((2, False), (4, False), (2, True)))
-    out["fusion_emitters"] = emitter_rows(((1, False), (1, True), (2, True)) if quick else
+    out["compiler_options"] = compiler_rows(((1, False), (1, True), (2, True)) if quick else
                                           ((1, False), (1, True), (2, False), (2, True), (4, False)))
     out["peak_rss_MB"] = peak_rss_mb()
     return out

@@ -46,6 +46,13 @@ __all__ = ["simulate", "simulate_batch", "batch_is_sharded", "CellControl", "Sto
 # a run's saved time exceeds that: at N = 1 000 after about 2 500 steps (a step there ~7 ms)
 ENDS_TABLE_MIN_PARTICLES = 1000
 
+# XLA options of the compiled chunks. XLA:CPU's tree-reduction rewrite splits every sum longer than
+# 32 into a windowed partial sum and a final one: two to four kernels for each of the CG's dot
+# products and of the step's pair sums, 113 of the 465 fusions of the dp3D chunk. Without it
+# (one kernel per sum, float64 accumulated in order) the chunk compiles 5-12 % faster and runs
+# the same or faster (bench engine row (h), jaxlib 0.10.2, 2 CPU cores)
+CHUNK_COMPILER_OPTIONS = {"xla_disable_hlo_passes": "tree_reduction_rewriter"}
+
 
 def simulate_batch(packings: Sequence[Packing], params: Sequence[SinterParams], schedules: Sequence[Schedule],
                    cell: CellControl | Sequence[CellControl] = CellControl(),
@@ -343,7 +350,7 @@ def _rebuild_neighbours(batch: _Batch, frozen, done, nbr: Neighbours, memory: Co
 def _compiled_chunks(options: StepOptions):
     """(chunk_b, chunk_jvp_b): jit(vmap) of a chunk over variants, and its forward-mode version."""
     chunk = engine.make_chunk(options)
-    chunk_b = jax.jit(jax.vmap(chunk))
+    chunk_b = jax.jit(jax.vmap(chunk), compiler_options=CHUNK_COMPILER_OPTIONS)
 
     def chunk_jvp_one(st, ax, pr, dt, ix, st_t, pr_t):
         def f(s, p):
@@ -359,7 +366,7 @@ def _compiled_chunks(options: StepOptions):
         first = lambda tree: jax.tree_util.tree_map(lambda x: x[0], tree)
         return first(primal), tang, first(aux)
 
-    return chunk_b, jax.jit(jax.vmap(chunk_jvp_one))
+    return chunk_b, jax.jit(jax.vmap(chunk_jvp_one), compiler_options=CHUNK_COMPILER_OPTIONS)
 
 
 def batch_is_sharded(B: int) -> bool:
