@@ -56,7 +56,8 @@ def _fd(pk, run, name, h):
     for sign in (1, -1):
         kw = dict(base)
         kw[key] += sign * h * cal.ENGINE_SCALES[name]
-        out.append(cal.engine_residuals_and_jacobian(pk, [run], params(**kw), ("log_delta_ref",), OPTS)[0])
+        # the fixture's tangent directions: its compiled program, not a second one for one direction
+        out.append(cal.engine_residuals_and_jacobian(pk, [run], params(**kw), NAMES, OPTS)[0])
     return (out[0] - out[1]) / (2 * h)
 
 
