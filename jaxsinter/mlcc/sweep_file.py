@@ -106,7 +106,9 @@ class SweepFile:
                 if self.f["runs"][str(b)].attrs["packing_sha256"] != dg:
                     self.f.close()
                     raise InputError(f"resume: packing of variant {b}", dg[:12],
-                                     "regenerated packing differs from the one the file was started with")
+                                     "regenerated packing differs from the one the file was started with "
+                                     "(a large film's packing depends on the number of CPU cores it is packed "
+                                     "on: resume under the core count the sweep started with)")
             self.f.attrs["complete"] = False
         else:
             self.f = h5py.File(self.path, "w")
