@@ -25,8 +25,9 @@
     tiled dp3D packing run with both forms of the same list, alternately, best of 4 (a ratio measured
     in one process);
 (h) XLA's compiler options: one chunk of the tiled dp3D packing compiled as the driver compiles it,
-    with XLA's defaults and with the older fusion emitters, compilation and warm wall per step run
-    alternately in one process (:func:`compiler_rows`: why the driver compiles as it does).
+    with XLA's defaults and with the older fusion emitters; each compilation in a fresh process, the
+    warm walls per step run alternately in one process (:func:`compiler_rows`: why the driver
+    compiles as it does).
 """
 from __future__ import annotations
 
@@ -252,15 +253,13 @@ def _chunk_case(k: int, rot: bool, steps: int):
     return chunk, (state, engine.initial_aux(state, pairs.idx.shape[1], jnp.float64, rot), pr, data, pairs)
 
 
-def compile_seconds(k: int, rot: bool, steps: int, options_json: str) -> None:
+def compile_seconds(k: int, rot: bool, steps: int, options: dict) -> None:
     """Print the seconds of ``lower().compile()`` of the chunk of :func:`_chunk_case` with these XLA
-    options (JSON): run in a fresh process by :func:`compiler_rows`, so that no compilation before
-    it (kernels XLA keeps within a process) shortens it."""
-    import json
-
+    options: run in a fresh process by :func:`compiler_rows`, so that no compilation before it
+    (kernels XLA keeps within a process) shortens it."""
     jax.config.update("jax_enable_x64", True)
     chunk, args = _chunk_case(k, rot, steps)
-    lowered = jax.jit(chunk, compiler_options=json.loads(options_json)).lower(*args)
+    lowered = jax.jit(chunk, compiler_options=options).lower(*args)
     t = time.perf_counter()
     lowered.compile()
     print(time.perf_counter() - t)
@@ -275,8 +274,8 @@ def compiler_rows(cases=((1, False), (1, True), (2, False), (2, True)), steps: i
     alternately from the same state in this process), its ratio to the driver's, and the largest
     difference of the final fractional positions from the driver's. The ends table as the driver
     uses it (from ``ENDS_TABLE_MIN_PARTICLES`` on). The engine keeps the MLIR emitters: the older
-    ones compiled 1-2 s faster but ran the chunk 1.2-1.6x slower at N = 400 and 3 200 (2 CPU cores,
-    jaxlib 0.10.2)."""
+    ones compiled in about half the time but ran the chunk 1.4-1.8x slower at N = 400 and at 3 200
+    without rotations (0.98x at 3 200 with rotations; 2 CPU cores, jaxlib 0.10.2)."""
     import json
     import subprocess
     import sys
@@ -291,9 +290,10 @@ def compiler_rows(cases=((1, False), (1, True), (2, False), (2, True)), steps: i
         chunk, args = _chunk_case(k, rot, steps)
         compile_s = {}
         for name, options in ways.items():
-            code = f"from jaxsinter.bench.engine import compile_seconds; compile_seconds({k}, {rot}, {steps}, {json.dumps(json.dumps(options))})"
-            r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
-                               env=dict(os.environ, **{ENV: "off"}))
+            code = ("import json, sys; from jaxsinter.bench.engine import compile_seconds; "
+                    "compile_seconds(*json.loads(sys.argv[1]))")
+            r = subprocess.run([sys.executable, "-c", code, json.dumps([k, rot, steps, options])], capture_output=True,
+                               text=True, check=True, env=dict(os.environ, **{ENV: "off"}))
             compile_s[name] = float(r.stdout.split()[-1])
         calls = {name: functools.partial(jax.jit(chunk, compiler_options=options), *args) for name, options in ways.items()}
         _, best, outs = _alternately(calls, repeats)

@@ -49,8 +49,8 @@ ENDS_TABLE_MIN_PARTICLES = 1000
 # XLA options of the compiled chunks. XLA:CPU's tree-reduction rewrite splits every sum longer than
 # 32 into a windowed partial sum and a final one: two to four kernels for each of the CG's dot
 # products and of the step's pair sums, 113 of the 465 fusions of the dp3D chunk. Without it
-# (one kernel per sum, float64 accumulated in order) the chunk compiles 5-12 % faster and runs
-# the same or faster (bench engine row (h), jaxlib 0.10.2, 2 CPU cores)
+# (one kernel per sum, float64 accumulated in order) the chunk compiled 6-14 % faster and ran
+# 0-3.5 % faster at N = 400 and 3 200 (bench engine row (h), jaxlib 0.10.2, 2 CPU cores)
 CHUNK_COMPILER_OPTIONS = {"xla_disable_hlo_passes": "tree_reduction_rewriter"}
 
 
