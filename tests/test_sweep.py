@@ -172,6 +172,39 @@ class _Killed(Exception):
     """Stands for a process killed in the middle of a sweep."""
 
 
+def _no_packing(*args, **kw):
+    raise AssertionError("a resumed sweep generated a packing instead of reading the stored one")
+
+
+def _resume_regenerates_and_stores_missing_packings(path, cfg, vary, batch, monkeypatch):
+    """A file written before packings were stored (its packing groups deleted here) resumes by
+    regenerating the packings, checking them against its digests and storing them; a digest
+    that does not match is refused, naming the variant."""
+    import shutil
+
+    import h5py
+
+    from jaxsinter.mlcc.sweep_file import stored_packings
+
+    old = path.with_name("old.h5")
+    shutil.copy(path, old)
+    stored = stored_packings(old, 2)
+    with h5py.File(old, "r+") as f:
+        for b in ("0", "1"):
+            del f["runs"][b]["packing"]
+    assert stored_packings(old, 2) is None
+    sweep.run_sweep(cfg, vary, batch=batch, shard=False, out_path=old, resume=True)
+    again = stored_packings(old, 2)
+    for a, b in zip(again, stored):
+        np.testing.assert_array_equal(a.positions_m, b.positions_m)
+        np.testing.assert_array_equal(a.radii_m, b.radii_m)
+    with h5py.File(old, "r+") as f:
+        del f["runs"]["0"]["packing"]
+        f["runs"]["0"].attrs["packing_sha256"] = "0" * 64
+    with pytest.raises(InputError, match="packing of variant 0"):
+        sweep.run_sweep(cfg, vary, batch=batch, shard=False, out_path=old, resume=True)
+
+
 @pytest.mark.parametrize("batch", [False, pytest.param(True, marks=pytest.mark.slow)], ids=["sequential", "batched"])
 def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
     import jax
@@ -185,6 +218,7 @@ def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
     back = sweep.read_sweep_h5(tmp_path / "full.h5")
     assert back["complete"] and np.array_equal(back["results"]["discontinuity"], full.discontinuity)
     assert len(full.series[1]["time_s"]) == 31  # 30 steps + the final state
+    _resume_regenerates_and_stores_missing_packings(tmp_path / "full.h5", cfg, vary, batch, monkeypatch)
 
     # "kill" the sweep while it writes the checkpoint of variant 1's second chunk (its rows and
     # the first field of the state are written): run one after another, variant 0 has finished
@@ -235,6 +269,7 @@ def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
         real(self, b, *args, **kw)
 
     monkeypatch.setattr(SweepFile, "write_chunk", counting)
+    monkeypatch.setattr(sweep, "make_packing", _no_packing)  # resume reads the stored packings
     res = sweep.run_sweep(cfg, vary, batch=batch, shard=False, out_path=path, resume=True)
     monkeypatch.undo()
     # a finished variant is not run again; a running one resumes from its last complete

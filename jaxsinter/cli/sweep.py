@@ -26,8 +26,8 @@ def build_parser() -> ArgumentParser:
     ap.add_argument("--sequential", action="store_true", help="run variants one after another (reference)")
     ap.add_argument("--no-shard", action="store_true", help="do not shard the variant axis over devices")
     ap.add_argument("--resume", action="store_true",
-                    help="continue a killed sweep from --out (finished variants are kept, running ones restart "
-                         "from their last chunk)")
+                    help="continue a killed sweep from --out (on the films stored in it; finished variants are "
+                         "kept, running ones restart from their last chunk)")
     ap.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
     ap.add_argument("--progress", action="store_true")
     return ap

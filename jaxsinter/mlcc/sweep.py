@@ -66,7 +66,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.toml import check_tables, read_toml
-from .sweep_file import RESULT_NAMES, SweepFile, check_target
+from .sweep_file import RESULT_NAMES, SweepFile, check_target, stored_packings
 
 DEFAULT_CONFIG = {
     "packing": dict(seed=0, ni_thickness=3.0, bt_additive=0.0, lateral_size_um=5.0, relative_density=0.6,
@@ -263,20 +263,24 @@ def run_sweep(cfg: dict, vary: dict | None = None, seeds: int = 1, *, batch: boo
     With ``out_path`` the sweep file is written as it runs (:mod:`jaxsinter.mlcc.sweep_file`: every
     chunk of every variant, a checkpoint per variant, results as each batch ends, the summary
     layout of :func:`write_sweep_h5` at the end); ``resume=True`` continues a killed sweep from
-    that file (finished variants are read back, running ones restart from their checkpoint).
+    that file (its stored initial packings are used, finished variants are read back, running
+    ones restart from their checkpoint).
     """
     vary = dict(vary or {})
     t0 = time.perf_counter()
     variants = build_variants(cfg, vary, seeds)
+    packs, writer = None, None
     if out_path is not None:
         check_target(out_path, resume, overwrite)  # before any packing is generated
-    packs = _sweep_packings(variants, equalise_seeds)
-    runs = _SweepRuns.of(variants, packs, cfg["numerics"])
-    groups, geometry = _sweep_batches(packs, batch)
-    writer = None
+        if resume:
+            packs = stored_packings(out_path, len(variants))
+    if packs is None:
+        packs = _sweep_packings(variants, equalise_seeds)
     if out_path is not None:
         writer = SweepFile(out_path, cfg, vary, seeds, [v.values for v in variants], [v.seed for v in variants],
                            packs, resume=resume, overwrite=overwrite)
+    runs = _SweepRuns.of(variants, packs, cfg["numerics"])
+    groups, geometry = _sweep_batches(packs, batch)
     results, series, summary = [None] * len(variants), [None] * len(variants), [None] * len(variants)
     try:
         for idx in groups.values():

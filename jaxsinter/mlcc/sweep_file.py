@@ -2,7 +2,9 @@
 
 A sweep can run for hours; a killed one keeps what it computed and ``resume=True``
 continues it: finished variants are not run again, and a variant that was running starts
-from its last checkpoint (the state after its last chunk).
+from its last checkpoint (the state after its last chunk). The initial packings are stored
+in the file and read back on resume, not regenerated: a regenerated packing can differ in its
+last bits from one machine, core count or XLA version to another.
 
 Layout (in addition to the summary layout of :func:`jaxsinter.mlcc.sweep.write_sweep_h5`, written
 when the whole sweep has ended)::
@@ -10,8 +12,12 @@ when the whole sweep has ended)::
     attrs: format, config (JSON), vary (JSON), seeds, n_variants, complete (bool)
     /variants/<name>, /variants/seed        (B,) varied values, written at creation
     /runs/<b>/                              one group per variant b
-        attrs: done, packing_sha256 (initial packing, checked on resume),
+        attrs: done, packing_sha256 (of the initial packing, checked on resume),
                and once done: discontinuity, final_density, n_holes, n_opened, n_steps, theta_ni
+        packing/                            the initial packing (jaxsinter.io.packing_file layout;
+                                            files written before it was stored lack it: resuming
+                                            one regenerates the packings, checks their digests and
+                                            stores them)
         observables/<name>                  (rows,) every step (units: simulate.OBSERVABLE_UNITS)
         chunks/time_s, chunks/discontinuity, chunks/relative_density
                                             (chunks + 1,) after every chunk (first row: green)
@@ -38,6 +44,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..io.hdf5 import append_rows, overwrite, state_checkpoint, state_checkpoint_spec, truncate_rows
+from ..io.packing_file import read_packing, write_packing
 
 FORMAT = "jaxsinter-sweep-2"
 RESULT_NAMES = ("discontinuity", "final_density", "n_holes", "n_opened", "n_steps", "theta_ni")
@@ -66,6 +73,23 @@ class Checkpoint:
     coarsening: float = 0.0  # (G/G0)^3 - 1 (1)
 
 
+def stored_packings(path, n_variants: int) -> list | None:
+    """The (B,) initial packings a sweep file holds, or None where there is no file, its number of
+    variants is not ``n_variants`` (the identity check then names the difference) or a variant's
+    packing is not stored (a file written before packings were stored)."""
+    import h5py
+
+    if not Path(path).exists():
+        return None
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("format") != FORMAT or int(f.attrs.get("n_variants", -1)) != n_variants:
+            return None
+        groups = [f["runs"][str(b)].get("packing") for b in range(n_variants)]
+        if any(g is None for g in groups):
+            return None
+        return [read_packing(g) for g in groups]
+
+
 def check_target(path, resume: bool, overwrite: bool) -> None:
     """An existing sweep file is continued (``resume``) or replaced (``overwrite``), never silently."""
     if Path(path).exists() and not (resume or overwrite):
@@ -79,7 +103,8 @@ class SweepFile:
       path: the HDF5 file.
       config, vary, seeds: the sweep's identity (checked against the file on resume).
       variant_values: (B,) list of dicts of varied values; variant_seeds: (B,) packing seeds.
-      packings: the (B,) initial packings (their digests are checked on resume).
+      packings: the (B,) initial packings (stored at creation; on resume their digests are checked
+        against the file's, and those the file lacks are stored).
       resume: continue an existing file; overwrite: replace an existing file.
     """
 
@@ -109,6 +134,9 @@ class SweepFile:
                                      "regenerated packing differs from the one the file was started with "
                                      "(a large film's packing depends on the number of CPU cores it is packed "
                                      "on: resume under the core count the sweep started with)")
+            for b, p in enumerate(packings):
+                if "packing" not in self.f["runs"][str(b)]:
+                    write_packing(self.f["runs"][str(b)].create_group("packing"), p)
             self.f.attrs["complete"] = False
         else:
             self.f = h5py.File(self.path, "w")
@@ -125,6 +153,7 @@ class SweepFile:
                 r = runs.create_group(str(b))
                 r.attrs["done"] = False
                 r.attrs["packing_sha256"] = self.digests[b]
+                write_packing(r.create_group("packing"), p)
             self.f.flush()
 
     # ---- reading back -------------------------------------------------------------------------
