@@ -176,7 +176,7 @@ def _no_packing(*args, **kw):
     raise AssertionError("a resumed sweep generated a packing instead of reading the stored one")
 
 
-def _resume_regenerates_and_stores_missing_packings(path, cfg, vary, batch, monkeypatch):
+def _resume_regenerates_and_stores_missing_packings(path, cfg, vary, batch):
     """A file written before packings were stored (its packing groups deleted here) resumes by
     regenerating the packings, checking them against its digests and storing them; a digest
     that does not match is refused, naming the variant."""
@@ -218,7 +218,7 @@ def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
     back = sweep.read_sweep_h5(tmp_path / "full.h5")
     assert back["complete"] and np.array_equal(back["results"]["discontinuity"], full.discontinuity)
     assert len(full.series[1]["time_s"]) == 31  # 30 steps + the final state
-    _resume_regenerates_and_stores_missing_packings(tmp_path / "full.h5", cfg, vary, batch, monkeypatch)
+    _resume_regenerates_and_stores_missing_packings(tmp_path / "full.h5", cfg, vary, batch)
 
     # "kill" the sweep while it writes the checkpoint of variant 1's second chunk (its rows and
     # the first field of the state are written): run one after another, variant 0 has finished
