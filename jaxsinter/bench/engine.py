@@ -12,7 +12,9 @@
     measured in one process (:func:`cost_rows`);
 (c) one contact-force evaluation and one CG matrix-vector product (the product CG runs: the
     particles' Schur complement of :func:`rate_problem.make_particle_operator`) against a plain jax-md
-    soft-sphere force evaluation on an OrderedSparse neighbour list at the same N, as ratios;
+    soft-sphere force evaluation on an OrderedSparse neighbour list at the same N, as ratios; in
+    float64 (the engine's) and float32 at every size, and the float64 / float32 ratio of the product
+    (what an operator in float32 would gain: 1.36x at 3 200, 1.87x at 25 600, one core of the 2-core CPU);
 (d) peak resident memory (VmHWM) of the process;
 (e) steps, CG iterations per step and wall to density 0.70 for Cu powders of one median diameter
     (30 µm) and N = 100, lognormal sigma 1.0 truncated at size ratios 1 (monodisperse), 2, 4, 8
@@ -393,8 +395,10 @@ def run(quick: bool = False) -> dict:
                    opts).final_packing
     out["cost_per_particle_step_from_0.75"] = cost_rows(mid, pr, sizes)
     # (c)
-    out["kernels"] = [kernel_ratios(tile(pk, k), jnp.float32) for k in sizes] + \
-                     [kernel_ratios(pk, jnp.float64)]
+    out["kernels"] = [kernel_ratios(tile(pk, k), dt) for k in sizes for dt in (jnp.float64, jnp.float32)]
+    out["matvec_float64_over_float32"] = {
+        str(a["N"]): a["cg_matvec_ns_per_particle"] / b["cg_matvec_ns_per_particle"]
+        for a, b in zip(out["kernels"][0::2], out["kernels"][1::2])}
     # (e), (f)
     out["size_ratio_to_0.70"] = size_ratio_rows((1, 8) if quick else (1, 2, 4, 8))
     if not quick:
