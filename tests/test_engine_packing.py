@@ -91,6 +91,26 @@ def test_convergence_in_step_and_tolerance(cu400, cu_params):
     assert abs(t90[0] / t90[1] - 1) < 0.01, t90
 
 
+@pytest.mark.slow
+def test_euler_step_error_is_first_order(cu400, cu_params):
+    """The time to density 0.85 at steps (max_delta_fraction) 0.2, 0.1 and 0.05: explicit Euler's
+    error is first order in the step, so the two differences halve (ratio 2, window 1.6-2.5 fixed
+    before measuring), and at 0.2 the time is within 0.5 % of its first-order (Richardson) limit.
+    Measured: 1035.95 / 1037.34 / 1038.03 s (differences 1.386 / 0.692 s, ratio 2.00; at 0.2 0.27 %
+    below the limit, 1038.72 s). To 0.90 with cg_tol 1e-8: t90 = 1691.53 / 1693.50 / 1694.48 / 1694.97 / 1695.21 s at
+    0.2 / 0.1 / 0.05 / 0.025 / 0.0125 (differences 1.97, 0.98, 0.49, 0.24 s). The fitter's step
+    (data_synthetic/calibrate.toml, 0.2) rests on it (notebooks/engine_checks/fitter_step.py)."""
+    t85 = {}
+    for f in (0.2, 0.1, 0.05):
+        o = _free_run(cu400, cu_params, 0.85, StepOptions(rotations=False, max_delta_fraction=f)).observables
+        t85[f] = float(np.interp(0.85, o["relative_density"], o["time_s"]))
+    d1, d2 = t85[0.1] - t85[0.2], t85[0.05] - t85[0.1]
+    assert d1 > 0 and d2 > 0 and 1.6 < d1 / d2 < 2.5, t85
+    limit = t85[0.05] + d2  # first order: the error at 0.05 is the difference to 0.1 once more
+    print(f"t85 {t85}, differences {d1:.4g} / {d2:.4g} s, limit {limit:.6g} s")
+    assert abs(t85[0.2] / limit - 1) < 5e-3, (t85, limit)
+
+
 @pytest.fixture(scope="module")
 def small_case(cu400, cu_params):
     """A short time-limited run on the dp3D packing (final density depends on every parameter)."""
