@@ -17,8 +17,9 @@ What it does (docs/physics.md sections 1, 2 and 6):
   own worker process), and the relative density (plus axial/radial log strains) is sampled at
   80 equally spaced times with Gaussian noise (sigma 0.002 in density, 0.0007 in strain; drawn
   in the parent process in a fixed order, so the data do not depend on ``--jobs``);
-* step settings: ``GENERATION_OPTIONS`` below: half the fitter's step (max_delta_fraction 0.025
-  against the 0.05 of data_synthetic/calibrate.toml), the other fields the engine defaults (neck
+* step settings: ``GENERATION_OPTIONS`` below: an eighth of the fitter's step (max_delta_fraction
+  0.025 against the 0.2 of data_synthetic/calibrate.toml; the data were made when the fitter's step
+  was 0.05, twice theirs), the other fields the engine defaults (neck
   moments on, cg_tol 1e-6, the packing-radius step floor), so the data carry neither the fitter's
   discretisation nor its packing realisations or N;
 * why N = 1 000: the reduced time to a density varies from packing to packing by about

@@ -3,7 +3,7 @@ $JAXSINTER_FITTING_CACHE or ~/.cache/jaxsinter/fitting; the cache key contains a
 engine sources, so a changed engine re-simulates).
 
 The measured curves are engine runs (data_synthetic/make_data.py) of one packing realisation per
-data set at N = 1 000, made at half the fitter's step; the fitter runs its own seeds at its own N
+data set at N = 1 000, made at an eighth of the fitter's step; the fitter runs its own seeds at its own N
 (the settings of data_synthetic/calibrate.toml and predict.toml, what `fitting demo` runs, so in
 one CI job these master curves come from the demo's cache). Why (a) is not run on the data's own
 packing: a DEM trajectory bifurcates at contact events, so the same packing simulated with other

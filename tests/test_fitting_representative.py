@@ -2,7 +2,7 @@
 their packing realisation (issue: "representative volumes"), and the porous prediction from it.
 
 The data (data_synthetic/make_data.py): the regular Cu sample at N = 1 000 on packing seeds 1001
-(regular.json), 1002 and 1003 (replicas/), made at half the fitter's step; the truth is read here
+(regular.json), 1002 and 1003 (replicas/), made at an eighth of the fitter's step; the truth is read here
 from ground_truth.json, never by the fitter. The fitter runs what `fitting demo` runs
 (data_synthetic/calibrate.toml and predict.toml: its own seeds 11-13 and 21-23, its own N and
 step), so in one CI job its master curves come from the cache the demo filled.

@@ -9,12 +9,14 @@ seed alone is that realisation's error plus the data's noise (sigma 0.002 in den
 0.002 is the floor). Writes porous_realisations.json next to this script. Master curves come from
 the fitting cache, so a second call costs seconds.
 
-Measured (porous_realisations.json; 2-core x86_64, N = 400, seeds 21-26):
+Measured (porous_realisations.json; 2-core x86_64, N = 400, seeds 21-26, the fitter's step 0.2):
 
-    seed alone, fitted parameters     0.0025 0.0073 0.0020 0.0057 0.0020 0.0029
-    mean of seeds 21-23 / of 21-26    0.0033 / 0.0027  (true parameters: 0.0038 / 0.0031)
+    seed alone, fitted parameters     0.0025 0.0073 0.0020 0.0056 0.0020 0.0030
+    mean of seeds 21-23 / of 21-26    0.0033 / 0.0027  (true parameters: 0.0039 / 0.0032)
 
-Calibration: Delta_ref -1.2 %, Q_b +0.2 % against the truth. Two of six realisations (seeds 22
+Calibration: Delta_ref -1.5 %, Q_b +0.3 % against the truth. At the fitter's former step 0.05 the
+same seeds gave 0.0025 0.0073 0.0020 0.0057 0.0020 0.0029 (0.0033 / 0.0027; Delta_ref -1.2 %): the
+step moves none of them by more than 1e-4. Two of six realisations (seeds 22
 and 24) are off by 0.006-0.007, so the pooled RMS of the default three seeds is one draw from a
 wide distribution. The bound of tests/test_fitting_representative.py (0.004) holds on these three.
 The same seeds packed by a packer that differs only in the last bits of its sums (XLA's YNNPACK
