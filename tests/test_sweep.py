@@ -250,6 +250,11 @@ def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
     monkeypatch.undo()
     part = sweep.read_sweep_h5(path)
     assert not part["complete"] and list(part["results"]["done"]) == [not batch, False]
+    import h5py
+
+    with h5py.File(path, "r") as f:  # the running variant keeps its checkpoints, a finished one has none
+        assert "checkpoint_0" in f["runs/1"]
+        assert any(k.startswith("checkpoint") for k in f["runs/0"]) == batch
     assert np.isnan(part["results"]["discontinuity"][1])
     if not batch:
         assert part["results"]["discontinuity"][0] == full.discontinuity[0]
@@ -290,6 +295,9 @@ def test_killed_sweep_resumes_from_its_file(tmp_path, monkeypatch, batch):
     np.testing.assert_allclose(res.discontinuity, full.discontinuity, rtol=0, atol=1e-6)
     done = sweep.read_sweep_h5(path)
     assert done["complete"] and np.array_equal(done["results"]["n_steps"], [30, 30])
+    with h5py.File(path, "r") as f:
+        assert not [k for b in ("0", "1") for k in f["runs"][b] if k.startswith("checkpoint")]
+        assert f["runs/0/observables/time_s"].compression == "gzip"
 
 
 def test_sweep_command_line_writes_plots_and_resumes(tmp_path, capsys):

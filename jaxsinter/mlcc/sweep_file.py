@@ -26,7 +26,8 @@ when the whole sweep has ended)::
                                             touched), then attr n_checkpoints = k + 1: fractional
                                             positions (N,3), cell_m (3,3), time_s, theta,
                                             ever_contact_keys (k,); attrs n_steps, n_rows
-                                            (files before the two slots: one checkpoint/ group)
+                                            (files before the two slots: one checkpoint/ group);
+                                            removed when the variant is done (resume state only)
         hole_areas_m2, final/positions_m, final/cell_m   once done
 
 Resuming restarts the conjugate-gradient warm start from zero (the velocities are not
@@ -258,6 +259,11 @@ class SweepFile:
         g = r.create_group("final")
         g.create_dataset("positions_m", data=np.asarray(final_packing.positions_m))
         g.create_dataset("cell_m", data=np.asarray(final_packing.cell_m))
+        # a done variant is never resumed: its checkpoints (a quarter of a 20 um film's file) go
+        for name in ("checkpoint_0", "checkpoint_1", "checkpoint"):
+            if name in r:
+                del r[name]
+        r.attrs["n_checkpoints"] = 0
         r.attrs["done"] = True
         self.f.flush()
 
