@@ -11,6 +11,7 @@ seed. RATE_FACTOR = 3 was fixed with seeds 0 and 1 known (5.1x, 6.1x) and seed 2
 from the 5 µm films' smallest ratio (3.2x on seed 0); the 4 µm films of tests/test_mlcc_trends.py
 assert 2x."""
 import dataclasses
+import json
 import pathlib
 
 import h5py
@@ -22,7 +23,6 @@ from jaxsinter.mlcc.sweep_file import packing_digest, stored_packings
 
 STUDY = pathlib.Path(__file__).resolve().parent.parent / "notebooks" / "mlcc_results" / "L20_r50_r5.h5"
 RATE_FACTOR = 3.0
-PIXEL_FRACTION = 0.125  # the sweep's default: pixel = 1/8 of the film's smallest Ni radius
 
 
 @pytest.fixture(scope="module")
@@ -36,11 +36,12 @@ def study():
                      final_positions_m=g["final/positions_m"][()], final_cell_m=g["final/cell_m"][()])
                 for g in runs]
         complete = bool(f.attrs["complete"])
-    return complete, rates, seeds, rows, stored_packings(STUDY, n)
+        pixel_fraction = json.loads(f.attrs["config"])["numerics"]["pixel_fraction"]  # the sweep's raster
+    return complete, rates, seeds, rows, stored_packings(STUDY, n), pixel_fraction
 
 
 def test_study_file_is_complete_and_holds_three_seeds_at_two_rates(study):
-    complete, rates, seeds, rows, films = study
+    complete, rates, seeds, rows, films, _ = study
     assert complete and all(r["done"] for r in rows)
     assert sorted(zip(seeds.tolist(), rates.tolist())) == [(s, r) for s in (0, 1, 2) for r in (5.0, 50.0)]
     by_seed = {}
@@ -52,10 +53,10 @@ def test_study_file_is_complete_and_holds_three_seeds_at_two_rates(study):
 
 
 def test_stored_discontinuity_is_the_measure_of_the_stored_final_film(study):
-    _, _, _, rows, films = study
+    _, _, _, rows, films, pixel_fraction = study
     for b, (row, film) in enumerate(zip(rows, films)):
         final = dataclasses.replace(film, positions_m=row["final_positions_m"], cell_m=row["final_cell_m"])
-        pixel = PIXEL_FRACTION * float(film.radii_m[film.materials == 0].min())
+        pixel = pixel_fraction * float(film.radii_m[film.materials == 0].min())
         d = discontinuity(final, "Ni", pixel_size_m=pixel)
         assert d.discontinuity == pytest.approx(row["discontinuity"], abs=1e-12), b
         assert d.n_holes == row["n_holes"], b
@@ -63,7 +64,7 @@ def test_stored_discontinuity_is_the_measure_of_the_stored_final_film(study):
 
 
 def test_slow_heating_opens_at_least_three_times_the_fast_discontinuity_on_every_seed(study):
-    _, rates, seeds, rows, _ = study
+    _, rates, seeds, rows, _, _ = study
     d = {(int(s), float(r)): row["discontinuity"] for s, r, row in zip(seeds, rates, rows)}
     ratios = {s: d[(s, 5.0)] / d[(s, 50.0)] for s in (0, 1, 2)}
     assert all(v >= RATE_FACTOR for v in ratios.values()), ratios
