@@ -30,6 +30,7 @@ except ImportError:  # Windows
     fcntl = None
 
 from jaxsinter.core.engine import StepOptions
+from jaxsinter.core.integrators import INTEGRATORS
 from jaxsinter.errors import InputError
 
 DEFAULT_N_PARTICLES = 120  # fitter N when neither the config nor an old sample file gives one
@@ -295,4 +296,7 @@ def step_options_from_config(table: dict, field: str = "[simulation].step_option
     check_keys(table, STEP_OPTION_KEYS, field, "step option")
     base = StepOptions()
     typed = {k: type(getattr(base, k))(v) for k, v in table.items()}
-    return base._replace(**typed)
+    opts = base._replace(**typed)
+    if opts.integrator not in INTEGRATORS:
+        raise InputError(f"{field}.integrator", opts.integrator, f"must be one of {sorted(INTEGRATORS)}")
+    return opts

@@ -77,6 +77,18 @@ def test_neck_bending_in_a_config_needs_rotations():
         parse_run_config(CONFIG + "[numerics]\nneck_bending = true\nrotations = false\n")
 
 
+def test_integrator_and_its_longest_step_in_the_run_config():
+    assert parse_run_config(CONFIG).options.integrator == "euler"
+    cfg = parse_run_config(CONFIG + "[numerics]\nintegrator = \"heun\"\nmax_delta_fraction = 0.8\n")
+    assert (cfg.options.integrator, cfg.options.max_delta_fraction) == ("heun", 0.8)
+    bad = {'integrator = "rk4"': r"numerics\.integrator.*'rk4'",
+           "max_delta_fraction = 0.4": r"numerics\.max_delta_fraction.*0\.4.*0\.2.*euler",
+           'integrator = "heun"\nmax_delta_fraction = 0.9': r"numerics\.max_delta_fraction.*0\.9.*0\.8.*heun"}
+    for lines, message in bad.items():
+        with pytest.raises(InputError, match=message):
+            parse_run_config(CONFIG + f"[numerics]\n{lines}\n")
+
+
 def test_grain_growth_in_the_run_config():
     cfg = parse_run_config(CONFIG + "[model]\ngrain_growth_k_ref_per_s = 4e-4\ngrain_growth_Q_g_kJ_mol = 200.0\n")
     assert float(cfg.params.grain.k_ref) == 4e-4 and float(cfg.params.grain.Q_g) == 200e3  # kJ/mol -> J/mol

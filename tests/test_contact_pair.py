@@ -31,12 +31,12 @@ def exact_time(a, a0, R_star, gamma, delta_b, psi=PSI):
     return np.array(vals) / (16 * delta_b * R_star * gamma)
 
 
-def run_pair(R1, R2, a0_rel, t_end, T=T_K, frac=0.005, params=None):
+def run_pair(R1, R2, a0_rel, t_end, T=T_K, frac=0.005, params=None, integrator="euler"):
     pk = pair_packing(R1, R2, a0_rel)
     pr = params if params is not None else cu_params()
     res = simulate(pk, pr, isothermal(T, t_end), FIXED_CELL, StopCondition(time_s=t_end),
                    StepOptions(rotations=False, max_delta_fraction=frac, delta_floor_fraction=1e-4,
-                                                                                chunk_steps=500))
+                               chunk_steps=500, integrator=integrator))
     o = res.observables
     a = o["neck_ratio"][:-1] * min(R1, R2)
     return o["time_s"][:-1], a, o
@@ -73,6 +73,36 @@ def test_free_pair_matches_exact_solution(ratio):
     assert neck[:-1].all() and LIMIT_KINDS[int(kind[-1])] in ("neck", "breakpoint", "end")
     assert np.all(obs["limit_i"][:-1][keep][neck] == 0) and np.all(obs["limit_j"][:-1][keep][neck] == 1)
     np.testing.assert_allclose(excess[neck], 1.0, rtol=1e-6)
+
+
+def test_heun_error_is_second_order_and_its_long_steps_beat_short_euler_steps():
+    """The equal pair of the test above (neck 0.01 -> 0.3 R), largest relative error of a(t) along
+    the run (rows before the appended final state) at steps (max_delta_fraction) f, f/2, f/4.
+    Explicit Euler's error halves with the step (ratio 2, window 1.6-2.5), Heun's quarters (ratio
+    4, window 3.2-5.0: the same relative window), and Heun at step 0.4 is more accurate than Euler
+    at 0.0125 (32x shorter). Measured: Euler 8.29e-3 / 4.15e-3 / 2.08e-3 at 0.05 / 0.025 / 0.0125
+    (ratios 2.00, 2.00); Heun 5.02e-5 / 1.48e-5 / 3.99e-6 (ratios 3.40, 3.70), 1.04e-3 at 0.4 (26
+    steps against Euler's 548)."""
+    R = 15e-6
+    delta_b = float(P.delta_b(T_K, P.COPPER.delta_D0b, P.COPPER.Q_b, P.COPPER.omega))
+    a0 = 0.01 * R
+    t_end = float(exact_time(0.3 * R, a0, 0.5 * R, 1.72, delta_b)[0])
+    a_grid = np.geomspace(a0, 0.35 * R, 20000)
+    t_grid = exact_time(a_grid, a0, 0.5 * R, 1.72, delta_b)
+
+    def error(frac, integrator):
+        t, a, _ = run_pair(R, R, 0.01, t_end, frac=frac, integrator=integrator)
+        return np.abs(a / np.interp(t, t_grid, a_grid) - 1).max()
+
+    euler = [error(f, "euler") for f in (0.05, 0.025, 0.0125)]
+    heun = [error(f, "heun") for f in (0.05, 0.025, 0.0125)]
+    heun_long = error(0.4, "heun")
+    print("euler", euler, "heun", heun, "heun at 0.4", heun_long)
+    for e in (euler, heun):
+        assert e[0] > e[1] > e[2] > 0, e
+    assert all(1.6 < a / b < 2.5 for a, b in zip(euler, euler[1:])), euler
+    assert all(3.2 < a / b < 5.0 for a, b in zip(heun, heun[1:])), heun
+    assert heun_long < euler[2], (heun_long, euler)
 
 
 def test_small_neck_exponent_is_one_sixth():

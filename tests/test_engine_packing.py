@@ -91,8 +91,26 @@ def test_convergence_in_step_and_tolerance(cu400, cu_params):
     assert abs(t90[0] / t90[1] - 1) < 0.01, t90
 
 
+def _t85(cu400, cu_params, integrator, step):
+    res = _free_run(cu400, cu_params, 0.85, StepOptions(rotations=False, max_delta_fraction=step,
+                                                        integrator=integrator))
+    o = res.observables
+    return float(np.interp(0.85, o["relative_density"], o["time_s"])), int(res.n_steps)
+
+
+@pytest.fixture(scope="module")
+def euler_t85(cu400, cu_params):
+    """{step: (time to density 0.85 (s), steps)} of explicit Euler at steps 0.2, 0.1, 0.05."""
+    return {f: _t85(cu400, cu_params, "euler", f) for f in (0.2, 0.1, 0.05)}
+
+
+def _first_order_limit(t85):
+    d2 = t85[0.05][0] - t85[0.1][0]
+    return t85[0.05][0] + d2  # first order: the error at 0.05 is the difference to 0.1 once more
+
+
 @pytest.mark.slow
-def test_euler_step_error_is_first_order(cu400, cu_params):
+def test_euler_step_error_is_first_order(euler_t85):
     """The time to density 0.85 at steps (max_delta_fraction) 0.2, 0.1 and 0.05: explicit Euler's
     error is first order in the step, so the two differences halve (ratio 2, window 1.6-2.5 fixed
     before measuring), and at 0.2 the time is within 0.5 % of its first-order (Richardson) limit.
@@ -100,15 +118,28 @@ def test_euler_step_error_is_first_order(cu400, cu_params):
     below the limit, 1038.72 s). To 0.90 with cg_tol 1e-8: t90 = 1691.53 / 1693.50 / 1694.48 / 1694.97 / 1695.21 s at
     0.2 / 0.1 / 0.05 / 0.025 / 0.0125 (differences 1.97, 0.98, 0.49, 0.24 s). The fitter's step
     (data_synthetic/calibrate.toml, 0.2) rests on it (notebooks/engine_checks/fitter_step.py)."""
-    t85 = {}
-    for f in (0.2, 0.1, 0.05):
-        o = _free_run(cu400, cu_params, 0.85, StepOptions(rotations=False, max_delta_fraction=f)).observables
-        t85[f] = float(np.interp(0.85, o["relative_density"], o["time_s"]))
+    t85 = {f: v[0] for f, v in euler_t85.items()}
     d1, d2 = t85[0.1] - t85[0.2], t85[0.05] - t85[0.1]
     assert d1 > 0 and d2 > 0 and 1.6 < d1 / d2 < 2.5, t85
-    limit = t85[0.05] + d2  # first order: the error at 0.05 is the difference to 0.1 once more
+    limit = _first_order_limit(euler_t85)
     print(f"t85 {t85}, differences {d1:.4g} / {d2:.4g} s, limit {limit:.6g} s")
     assert abs(t85[0.2] / limit - 1) < 5e-3, (t85, limit)
+
+
+@pytest.mark.slow
+def test_heun_reaches_eulers_limit_in_fewer_steps_than_euler_at_its_longest(cu400, cu_params, euler_t85):
+    """Heun (``integrator="heun"``) at steps 0.4 and 0.8 on the same run: the time to density 0.85
+    lies within 0.05 % of Euler's first-order limit (a tenth of the 0.5 % Euler is allowed at 0.2;
+    Heun's error is second order, tests/test_contact_pair.py), in fewer steps than Euler takes at
+    0.2. Measured: 1038.73 s in 275 steps (0.001 % from the limit) and 1038.69 s in 139 steps
+    (0.003 %) against the limit 1038.72 s; Euler at 0.2 takes 544 steps and lies 0.27 % from it
+    (notebooks/engine_checks/heun_step.py: the same to 0.90)."""
+    limit = _first_order_limit(euler_t85)
+    for f in (0.4, 0.8):
+        t, steps = _t85(cu400, cu_params, "heun", f)
+        print(f"heun {f}: t85 {t:.6g} s in {steps} steps (Euler at 0.2: {euler_t85[0.2][1]}), limit {limit:.6g} s")
+        assert abs(t / limit - 1) < 5e-4, (f, t, limit)
+        assert steps < euler_t85[0.2][1], (f, steps, euler_t85[0.2][1])
 
 
 @pytest.fixture(scope="module")

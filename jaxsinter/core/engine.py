@@ -82,6 +82,7 @@ from jax import lax
 
 from . import contact, gas, grain_growth
 from . import rate_problem as rp
+from .integrators import INTEGRATORS
 from .params import R_GAS, SinterParams, log_delta_b_centred
 from .particles import relative_density
 from .schedule import schedule_segment
@@ -115,6 +116,9 @@ class StepOptions(NamedTuple):
     # translations of the particles in each box of this grid of the cell (rate_problem.
     # coarse_translations; wide films); () = block-Jacobi alone
     coarse_bins: tuple = ()
+    # how the step's rates move the configuration: "euler" (one solve per step) or "heun" (the
+    # mean of the start's and the end's rates, two solves; jaxsinter.core.integrators)
+    integrator: str = "euler"
 
 
 NUMERIC_OPTIONS = ("max_delta_fraction", "delta_floor_fraction", "cg_tol", "regularisation", "max_dln_delta",
@@ -235,8 +239,11 @@ def make_step(opts: StepOptions):
     """Build the pure step function ``step(state, aux, params, data, pairs) -> (state, aux, record)``;
     pairs: the neighbour list as a :class:`rate_problem.PairList` (with or without its ends table)."""
 
+    if opts.integrator not in INTEGRATORS:
+        raise ValueError(f"StepOptions.integrator = {opts.integrator!r}: expected one of {sorted(INTEGRATORS)}")
+    integrator = INTEGRATORS[opts.integrator]
+
     def step(state: State, aux: Aux, params: SinterParams, data: RunData, pairs: rp.PairList):
-        idx = pairs.idx
         N = state.s.shape[0]
         dtype = state.s.dtype
         T, slope, t_next = schedule_segment(state.t, data.sched_t, data.sched_T)
@@ -250,16 +257,17 @@ def make_step(opts: StepOptions):
         done = aux.done | (rho >= data.rho_stop) | (state.t >= data.t_end)
         idle = done | frozen
         num = opts if data.numerics is None else data.numerics  # the numeric options, by name
-
-        ratio = jnp.exp(lnD - ln_ref)
         pp = params.pair
 
-        def pair_coeff(mi, mj):
-            return pp.gamma_s[mi, mj], pp.psi[mi, mj], pp.eta[mi, mj], ratio[mi, mj]
+        def rates_at(s, H, T_at, t_at, D_ref_at, x0):
+            """The rates per unit Theta (and the contacts, regularisation and solver report) of
+            configuration (s, H) at temperature T_at (K), time t_at (s), dTheta/dt = D_ref_at."""
+            return _rates(opts, num, params, data, pairs, s, H, T_at, t_at, D_ref_at, x0)
 
-        c = rp.build_contacts(state.s, state.H, data.radii, idx, data.materials, pair_coeff,
-                              opts.rotations and opts.neck_bending)
+        u, info, c, eps, sigma_ext, pair_coeff = rates_at(state.s, state.H, T, state.t, D_ref,
+                                                          integrator.first_guess(aux, num.warm_start_extrapolation))
         L_ref = jnp.cbrt(volume)
+        n_active = jnp.sum(c.active)
         floor_radius = step_floor_radius(c, data.radii, opts.packing_floor)
         # Arrhenius, breakpoint and end-time limits (in time; they do not depend on the rates)
         dlnD_dT = jnp.abs(pp.Q_b[0, 0] / (R_GAS * T**2) - 1.0 / T)
@@ -280,25 +288,6 @@ def make_step(opts: StepOptions):
 
         def simpson(tau):
             return tau / 6.0 * (D_at(0.0) + 4.0 * D_at(0.5 * tau) + D_at(tau))
-
-        n_active = jnp.sum(c.active)
-        eps = rp.regularisation(c, N, num.regularisation)
-        sigma_ext = data.sigma_ext
-        if data.gas_closure_pressure is not None:  # closed-pore gas: a tension on the free diagonal
-            sigma_ext = sigma_ext + gas.gas_stress_voigt(rho, data.gas_closure_density, data.gas_closure_pressure,
-                                                         data.free_mask)
-        b = rp.rhs(c, N, L_ref, volume, sigma_ext, data.free_mask, opts.rotations)
-        # prescribed strain-rate components, per unit Theta
-        rate_now = jax.vmap(lambda col: jnp.interp(state.t, data.strain_rate_t, col), in_axes=1)(data.strain_rate)
-        e_fixed = rate_now * (1.0 - data.free_mask) * L_ref / D_ref
-        k_fixed = rp.prescribed_rows(e_fixed, c, N, L_ref, eps[1], opts.rotations)
-        b = rp.Unknowns(b.w - k_fixed.w, b.spin - k_fixed.spin, (b.e - k_fixed.e) * data.free_mask)
-        aggregates = rp.cell_bins(state.s, opts.coarse_bins) if opts.coarse_bins else None
-        x0 = warm_start(aux, num.warm_start_extrapolation)
-        u_free, info = rp.solve_rates(c, b, x0, N, L_ref, eps, data.free_mask, opts.rotations,
-                                      num.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations, pairs.ends,
-                                      aggregates)
-        u = rp.Unknowns(u_free.w, u_free.spin, u_free.e * data.free_mask + e_fixed)
 
         # step length from geometry, in Theta
         g = rp.contact_velocity(u, c, L_ref, opts.rotations)
@@ -334,10 +323,17 @@ def make_step(opts: StepOptions):
         dtheta = jnp.where(geometric, dtheta_geo, simpson(dt))
         dtheta = jnp.where(idle, 0.0, dtheta)
 
-        Hinv = jnp.linalg.inv(state.H)
-        s_new = jnp.mod(state.s + dtheta * (Hinv @ u.w).T, 1.0)
-        Lrate = upper_triangular_rate(rp.sym_from_voigt(u.e) / L_ref)
-        H_new = state.H + dtheta * (Lrate @ state.H)
+        tau = jnp.where(jnp.isfinite(dt), dt, 0.0)  # the step's duration (s), 0 on an idle step
+
+        def end_rates(u_end_guess):
+            """The rates at the end of this step taken with u (Heun's corrector)."""
+            s_e, H_e = advance(state.s, state.H, u, dtheta, L_ref)
+            D_end = jnp.exp(log_delta(T + slope * tau, params)[0, 0]) * growth.factor(tau)
+            u_e, info_e, *_ = rates_at(s_e, H_e, T + slope * tau, state.t + tau, D_end, u_end_guess)
+            return u_e, info_e
+
+        u_step, u_keep, u_prev_keep, info = integrator.combine(u, info, aux, end_rates, num.warm_start_extrapolation)
+        s_new, H_new = advance(state.s, state.H, u_step, dtheta, L_ref)
         t_new = jnp.where(dt == dt_break, t_next, state.t + dt)
         t_new = jnp.where(dt == dt_stop, data.t_end, t_new)
         t_new = jnp.where(idle, state.t, t_new)
@@ -346,8 +342,8 @@ def make_step(opts: StepOptions):
         ever = jnp.where(idle, aux.ever, aux.ever | c.active)
         # an idle step (finished, or frozen for a rebuild) solves its unchanged state again: with
         # u_prev = u its next guess is this solution, which CG accepts without iterating
-        u_prev = jax.tree_util.tree_map(lambda new, old: jnp.where(idle, new, old), u, aux.u)
-        new_aux = Aux(u, u_prev, ever, aux.s_ref, aux.H_ref, done, frozen, aux.steps + jnp.where(idle, 0, 1))
+        u_prev = jax.tree_util.tree_map(lambda new, old: jnp.where(idle, new, old), u_keep, u_prev_keep)
+        new_aux = Aux(u_keep, u_prev, ever, aux.s_ref, aux.H_ref, done, frozen, aux.steps + jnp.where(idle, 0, 1))
 
         # observables at the start of the step (state before the update)
         sigma = rp.cell_stress(c, g, volume)
@@ -389,6 +385,48 @@ def make_step(opts: StepOptions):
         return new_state, new_aux, record
 
     return step
+
+
+def _rates(opts: StepOptions, num, params: SinterParams, data: RunData, pairs: rp.PairList, s, H, T, t, D_ref, x0):
+    """Rates per unit Theta of configuration (s, H) at temperature T (K) and time t (s), with
+    dTheta/dt = D_ref (m^6 J^-1 s^-1): the rate problem assembled and solved from the first guess x0.
+    Returns (u, solver report, contacts, regularisation, applied stress (Pa, Voigt), pair_coeff)."""
+    N = s.shape[0]
+    lnD = log_delta(T, params)
+    ratio = jnp.exp(lnD - lnD[0, 0])
+    pp = params.pair
+
+    def pair_coeff(mi, mj):
+        return pp.gamma_s[mi, mj], pp.psi[mi, mj], pp.eta[mi, mj], ratio[mi, mj]
+
+    c = rp.build_contacts(s, H, data.radii, pairs.idx, data.materials, pair_coeff,
+                          opts.rotations and opts.neck_bending)
+    volume = jnp.abs(jnp.linalg.det(H))
+    L_ref = jnp.cbrt(volume)
+    eps = rp.regularisation(c, N, num.regularisation)
+    sigma_ext = data.sigma_ext
+    if data.gas_closure_pressure is not None:  # closed-pore gas: a tension on the free diagonal
+        sigma_ext = sigma_ext + gas.gas_stress_voigt(relative_density(H, data.radii), data.gas_closure_density,
+                                                     data.gas_closure_pressure, data.free_mask)
+    b = rp.rhs(c, N, L_ref, volume, sigma_ext, data.free_mask, opts.rotations)
+    # prescribed strain-rate components, per unit Theta
+    rate_now = jax.vmap(lambda col: jnp.interp(t, data.strain_rate_t, col), in_axes=1)(data.strain_rate)
+    e_fixed = rate_now * (1.0 - data.free_mask) * L_ref / D_ref
+    k_fixed = rp.prescribed_rows(e_fixed, c, N, L_ref, eps[1], opts.rotations)
+    b = rp.Unknowns(b.w - k_fixed.w, b.spin - k_fixed.spin, (b.e - k_fixed.e) * data.free_mask)
+    aggregates = rp.cell_bins(s, opts.coarse_bins) if opts.coarse_bins else None
+    u_free, info = rp.solve_rates(c, b, x0, N, L_ref, eps, data.free_mask, opts.rotations,
+                                  num.cg_tol, opts.cg_maxiter, opts.cg_fixed_iterations, pairs.ends, aggregates)
+    u = rp.Unknowns(u_free.w, u_free.spin, u_free.e * data.free_mask + e_fixed)
+    return u, info, c, eps, sigma_ext, pair_coeff
+
+
+def advance(s, H, u: rp.Unknowns, dtheta, L_ref):
+    """Fractional positions and cell after moving with the rates u (per unit Theta) over dtheta."""
+    Hinv = jnp.linalg.inv(H)
+    s_new = jnp.mod(s + dtheta * (Hinv @ u.w).T, 1.0)
+    Lrate = upper_triangular_rate(rp.sym_from_voigt(u.e) / L_ref)
+    return s_new, H + dtheta * (Lrate @ H)
 
 
 class GrowthMap:
@@ -489,19 +527,6 @@ def step_limit(which, by_pair, c: rp.Contacts, k_pair, k_fast, ddelta, pair_coef
 
 def sym_weights(dtype):
     return jnp.array([1.0, 1.0, 1.0, 2.0, 2.0, 2.0], dtype)
-
-
-def warm_start(aux: Aux, extrapolation) -> rp.Unknowns:
-    """CG's first guess for this step's rates (per unit Theta): u_n + x (u_n - u_(n-1)) once two
-    steps have been taken, else u_n (``extrapolation`` x: 1 = the line through the last two steps'
-    rates, 0 = the last step's rates). The rates change smoothly along the path, so the line's
-    error is second order in the step where u_n's is first order: on the dp3D copper packing to
-    0.90 (no rotations) CG takes 13.5 instead of 19.0 iterations per step, with rotations to 0.75
-    18.6 instead of 24.0, on the same steps (tests/test_engine_solver.py compares such runs with
-    the path solved to 1e-10). A poor guess costs iterations, not accuracy: CG stops on its
-    residual, and starts from zero instead when the guess is worse than zero."""
-    x = jnp.where(aux.steps >= 2, extrapolation, 0.0)
-    return jax.tree_util.tree_map(lambda a, p: a + x * (a - p), aux.u, aux.u_prev)
 
 
 def make_chunk(opts: StepOptions):

@@ -39,6 +39,8 @@ Example (every table and key; unknown keys are errors)::
     rotations = true
     neck_bending = true             # neck bending/twisting moments (act only with rotations; engine.StepOptions)
     max_delta_fraction = 0.03
+    # integrator = "heun"           # default "euler"; "heun": two solves per step, second order,
+                                    # steps up to 0.8 (engine.StepOptions, core/integrators.py)
     cg_tol = 1e-8
     chunk_steps = 200
     frame_every_chunks = 5          # trajectory frames (and resume points) every k chunks
@@ -52,6 +54,7 @@ import numpy as np
 
 from ..core import params as P
 from ..core.engine import StepOptions
+from ..core.integrators import INTEGRATORS, MAX_DELTA_FRACTION
 from ..core.grain_growth import make_grain_growth
 from ..errors import InputError
 from ..core.particles import Packing
@@ -68,7 +71,7 @@ _TABLES = {
     "cell": {"mode", "normal"},
     "stop": {"density", "time_s", "max_steps"},
     "numerics": {"rotations", "neck_bending", "max_delta_fraction", "cg_tol", "chunk_steps", "frame_every_chunks",
-                 "delta_floor_fraction", "regularisation"},
+                 "delta_floor_fraction", "regularisation", "integrator"},
 }
 _MATERIAL_KEYS = {"preset", "name", "gamma_s_J_m2", "delta_D0b_m3_s", "Q_b_kJ_mol", "psi_deg", "omega_m3",
                   "density_kg_m3", "delta_ref_m6_J_s", "calibration"}
@@ -260,11 +263,17 @@ def parse_run_config(text: str, folder: Path = Path(".")) -> RunConfig:
         cg_tol=float(num.get("cg_tol", defaults.cg_tol)),
         regularisation=float(num.get("regularisation", defaults.regularisation)),
         chunk_steps=int(num.get("chunk_steps", defaults.chunk_steps)),
+        integrator=str(num.get("integrator", defaults.integrator)),
     )
+    if options.integrator not in INTEGRATORS:
+        raise InputError("numerics.integrator", options.integrator, f"must be one of {sorted(INTEGRATORS)}")
     if num.get("neck_bending") is True and not options.rotations:
         raise InputError("numerics.neck_bending", True, "neck moments act on the spins: needs numerics.rotations = true")
-    if not 0 < options.max_delta_fraction <= 0.2:
-        raise InputError("numerics.max_delta_fraction", options.max_delta_fraction, "must be in (0, 0.2]")
+    # the longest steps measured accurate (notebooks/engine_checks/fitter_step.py, heun_step.py)
+    longest = MAX_DELTA_FRACTION[options.integrator]
+    if not 0 < options.max_delta_fraction <= longest:
+        raise InputError("numerics.max_delta_fraction", options.max_delta_fraction,
+                         f"must be in (0, {longest:g}] with numerics.integrator = {options.integrator!r}")
     return RunConfig(packing, params, schedule, cell, stop, options, int(num.get("frame_every_chunks", 5)), raw)
 
 
