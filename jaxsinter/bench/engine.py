@@ -29,7 +29,10 @@
 (h) XLA's compiler options: one chunk of the tiled dp3D packing compiled as the driver compiles it,
     with XLA's defaults and with the older fusion emitters; each compilation in a fresh process, the
     warm walls per step run alternately in one process (:func:`compiler_rows`: why the driver
-    compiles as it does).
+    compiles as it does);
+(i) the integrators on the run of (a): explicit Euler at steps 0.05 (the default) and 0.2, Heun at
+    0.4 and 0.8 (``StepOptions.integrator``), steps, CG iterations, warm wall and the time to 0.90
+    (:func:`integrator_rows`; the accuracy study is notebooks/engine_checks/heun_step.py).
 """
 from __future__ import annotations
 
@@ -338,6 +341,27 @@ def cli_rows(until: str = "density>=0.90") -> list:
     return rows
 
 
+def integrator_rows(pk: Packing, pr, cases=(("euler", 0.05), ("euler", 0.2), ("heun", 0.4), ("heun", 0.8))) -> list:
+    """(i): each case of the run of (a), warm (each integrator's first case is run once before, to
+    compile), in one process."""
+    rows, compiled = [], set()
+    for integ, f in cases:
+        opts = StepOptions(rotations=False, integrator=integ, max_delta_fraction=f)
+        run = functools.partial(simulate, pk, pr, isothermal(T_1100C, 1e5), CellControl.free(),
+                                StopCondition(density=0.90), opts)
+        if integ not in compiled:
+            run()
+            compiled.add(integ)
+        t = time.perf_counter()
+        res = run()
+        wall = time.perf_counter() - t
+        o = res.observables
+        rows.append({"integrator": integ, "max_delta_fraction": f, "steps": res.n_steps, "wall_s": wall,
+                     "cg_iterations": int(np.asarray(o["cg_iterations"][:-1]).sum()),
+                     "time_to_0.90_s": float(np.interp(0.90, o["relative_density"], o["time_s"]))})
+    return rows
+
+
 def cost_rows(pk: Packing, pr, sizes) -> list:
     """(b): per tiling k, the cost per particle-step of 100 steps (40 at k = 4) at the default options
     without rotations, and the same steps with CG started from the last step's rates
@@ -408,5 +432,6 @@ def run(quick: bool = False) -> dict:
                                                          ((2, False), (4, False), (2, True)))
     out["compiler_options"] = compiler_rows(((1, False), (1, True), (2, True)) if quick else
                                           ((1, False), (1, True), (2, False), (2, True), (4, False)))
+    out["integrators_dp3d_400_to_0.90"] = integrator_rows(pk, pr)
     out["peak_rss_MB"] = peak_rss_mb()
     return out
