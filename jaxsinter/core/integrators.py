@@ -7,9 +7,12 @@ start's rates set (the geometric and Arrhenius limits of the engine):
 
 * ``euler`` (default): the rates at the start of the step (first order; one solve per step);
 * ``heun``: the mean of the rates at the start and at the end of the Euler step (explicit
-  trapezoid, second order in d Theta; two solves per step, the second started from a guess of
-  the end's rates). Measured against Euler on the dp3D copper packing in
-  notebooks/engine_checks/heun_step.py and tests/test_engine_packing.py.
+  trapezoid; two solves per step, the second started from a guess of the end's rates). Second
+  order on the free pair (tests/test_contact_pair.py); on the dp3D copper packing step 0.8 reaches
+  Euler's zero-step limit within 0.003 % in 3.3x less time than Euler at 0.05
+  (tests/test_engine_packing.py, notebooks/engine_checks/heun_step.py); on the fitter's
+  polydisperse packing (rotations, neck moments) it is no cheaper than Euler at the fitter's
+  accuracy (the same study), so Euler is the default.
 
 With one Arrhenius mechanism the rates per unit Theta depend on the configuration only, so both
 keep the path in Theta independent of the schedule; the end's solve takes the temperature, the

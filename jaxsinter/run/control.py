@@ -136,6 +136,12 @@ class StopCondition:
 class RunResult:
     """Observables (name -> (steps,) arrays, units in OBSERVABLE_UNITS), final state and tangents.
 
+    Row k holds step k's values at its start; the last row is the state after the last step. In
+    that row the state's own values (time, temperature, Theta, density, strains, grain size) are
+    the final state's; the others (stress, contacts, neck ratio, powers, solver and step-limit
+    records) are the previous row's again: they come with a solve, and none is made after the last
+    step. Read them as ``observables[name][:-1]``.
+
     ``tangents`` (when requested) maps observable name -> (directions, steps) derivatives, and
     ``final_tangent`` is the State tangent (leading axis of directions).
     """
