@@ -1,5 +1,6 @@
 """Reverse mode through the engine: jax.grad over checkpointed chunks against forward mode and
-finite differences (default options: rotations and neck moments on)."""
+finite differences (default options: rotations and neck moments on), with each integrator (Heun's
+second solve is transposed too)."""
 from pathlib import Path
 
 import jax
@@ -20,8 +21,8 @@ STEPS, CHUNKS = 6, 2
 T_END = 5.5e-5  # s: inside the second chunk (the 9th step starts at 5.1e-5 s, the 10th at 6.3e-5 s)
 
 
-@pytest.fixture(scope="module")
-def case():
+@pytest.fixture(scope="module", params=["euler", "heun"])
+def case(request):
     pk = load_packing(ALUMINA)
     H0 = jnp.asarray(pk.cell_m)
     r_c, skin = 2 * float(pk.radii_m.max()) * (1 + 1e-6), 0.6 * float(pk.radii_m.mean())
@@ -41,7 +42,8 @@ def case():
                           opened_outside=jnp.asarray(0, jnp.int32))
     pr = P.params_from_materials([P.ALUMINA], T_ref_K=T_REF, eta=0.01)
     pairs = rp.PairList(idx)
-    chunk = jax.checkpoint(engine.make_chunk(engine.StepOptions(chunk_steps=STEPS, cg_tol=1e-12)))
+    opts = engine.StepOptions(chunk_steps=STEPS, cg_tol=1e-12, integrator=request.param)
+    chunk = jax.checkpoint(engine.make_chunk(opts))
 
     def density(p):
         def body(carry, _):
