@@ -12,7 +12,9 @@ start's rates set (the geometric and Arrhenius limits of the engine):
   Euler's zero-step limit within 0.003 % in 3.3x less time than Euler at 0.05
   (tests/test_engine_packing.py, notebooks/engine_checks/heun_step.py); on the fitter's
   polydisperse packing (rotations, neck moments) it is no cheaper than Euler at the fitter's
-  accuracy (the same study), so Euler is the default.
+  accuracy (the same study), so Euler is the default. A Heun step records the iterations of
+  both solves (``cg_iterations``) and the larger of their residuals (``cg_residual``), so the
+  host's convergence check (:mod:`jaxsinter.run.health`) sees an unconverged second solve.
 
 With one Arrhenius mechanism the rates per unit Theta depend on the configuration only, so both
 keep the path in Theta independent of the schedule; the end's solve takes the temperature, the
