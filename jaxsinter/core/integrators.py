@@ -13,8 +13,7 @@ start's rates set (the geometric and Arrhenius limits of the engine):
   (tests/test_engine_packing.py, notebooks/engine_checks/heun_step.py); on the fitter's
   polydisperse packing (rotations, neck moments) it is no cheaper than Euler at the fitter's
   accuracy (the same study), so Euler is the default. A Heun step records the iterations of
-  both solves (``cg_iterations``) and the larger of their residuals (``cg_residual``), so the
-  host's convergence check (:mod:`jaxsinter.run.health`) sees an unconverged second solve.
+  both solves (``cg_iterations``) and the larger of their residuals (``cg_residual``).
 
 With one Arrhenius mechanism the rates per unit Theta depend on the configuration only, so both
 keep the path in Theta independent of the schedule; the end's solve takes the temperature, the
