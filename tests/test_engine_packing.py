@@ -155,13 +155,11 @@ def _final_density(pk, pr, sched, stop, opts):
     return simulate(pk, pr, sched, CellControl.free(), stop, opts).observables["relative_density"][-1]
 
 
-# Heun at a step it is meant for (0.4: tests/test_contact_pair.py); its second solve is
-# differentiated too
-@pytest.mark.parametrize("leaf, integrator, step", [("log_delta_ref", "euler", 0.05), ("Q_b", "euler", 0.05),
-                                                    ("Q_b", "heun", 0.4)])
-def test_jvp_matches_central_differences(small_case, leaf, integrator, step):
+@pytest.mark.parametrize("leaf", ["log_delta_ref", "Q_b"])
+def test_jvp_matches_central_differences(small_case, leaf):
+    """Heun's JVP is checked in tests/test_engine_reverse.py (grad = JVP = central differences)."""
     pk, pr, sched, stop = small_case
-    opts = StepOptions(rotations=False, cg_tol=1e-11, integrator=integrator, max_delta_fraction=step)
+    opts = StepOptions(rotations=False, cg_tol=1e-11)
     zero = jax.tree_util.tree_map(jnp.zeros_like, pr)
     direction = zero._replace(pair=zero.pair._replace(**{leaf: jnp.ones((1, 1))}))
     tangent = jax.tree_util.tree_map(lambda x: x[None], direction)
@@ -170,9 +168,7 @@ def test_jvp_matches_central_differences(small_case, leaf, integrator, step):
     # The step length is a min over limits, so the discrete map has kinks where the binding limit
     # changes; h = 1e-4 in ln Delta straddles one (one-sided slopes 2.06789e-2 / 2.11846e-2 there,
     # against 2.06776e-2 / 2.06775e-2 at h = 1e-5 and the JVP's 2.06776e-2; measured).
-    # Heun's central differences in Q_b converge as h^2 to its JVP: 1.7e-4, 1.2e-5, 1.3e-6, 1.2e-7
-    # relative at h = 10, 3, 1, 0.3 J/mol (measured), so h = 1 J/mol there
-    h = 1e-5 if leaf == "log_delta_ref" else (10.0 if integrator == "euler" else 1.0)  # J/mol
+    h = 1e-5 if leaf == "log_delta_ref" else 10.0  # J/mol
 
     def shifted(sign):
         return pr._replace(pair=pr.pair._replace(**{leaf: getattr(pr.pair, leaf) + sign * h}))
