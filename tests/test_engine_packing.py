@@ -131,8 +131,8 @@ def test_heun_reaches_eulers_limit_in_fewer_steps_than_euler_at_its_longest(cu40
     """Heun (``integrator="heun"``) at steps 0.4 and 0.8 on the same run: the time to density 0.85
     lies within 0.05 % of Euler's first-order limit (a tenth of the 0.5 % Euler is allowed at 0.2;
     Heun's error is second order, tests/test_contact_pair.py), in fewer steps than Euler takes at
-    0.2. Measured: 1038.73 s in 275 steps (0.001 % from the limit) and 1038.69 s in 139 steps
-    (0.003 %) against the limit 1038.72 s; Euler at 0.2 takes 544 steps and lies 0.27 % from it
+    0.2. Measured: 1038.74 s in 276 steps (0.002 % from the limit) and 1038.72 s in 139 steps
+    (0.000 %) against the limit 1038.72 s; Euler at 0.2 takes 544 steps and lies 0.27 % from it
     (notebooks/engine_checks/heun_step.py: the same to 0.90)."""
     limit = _first_order_limit(euler_t85)
     for f in (0.4, 0.8):

@@ -325,15 +325,17 @@ def make_step(opts: StepOptions):
 
         tau = jnp.where(jnp.isfinite(dt), dt, 0.0)  # the step's duration (s), 0 on an idle step
 
-        def end_rates(u_end_guess):
-            """The rates at the end of this step taken with u (Heun's corrector)."""
-            s_e, H_e = advance(state.s, state.H, u, dtheta, L_ref)
-            D_end = jnp.exp(log_delta(T + slope * tau, params)[0, 0]) * growth.factor(tau)
-            u_e, info_e, *_ = rates_at(s_e, H_e, T + slope * tau, state.t + tau, D_end, u_end_guess)
-            return u_e, info_e
+        start = state_rate(state.s, state.H, u, L_ref)
 
-        u_step, u_keep, u_prev_keep, info = integrator.combine(u, info, aux, end_rates, num.warm_start_extrapolation)
-        s_new, H_new = advance(state.s, state.H, u_step, dtheta, L_ref)
+        def end_rates(u_end_guess):
+            """The rates at the end of this step taken with u (Heun's corrector), and d(s, H)/dTheta there."""
+            s_e, H_e = jnp.mod(state.s + dtheta * start[0], 1.0), state.H + dtheta * start[1]
+            u_e, info_e, *_ = rates_at(s_e, H_e, T + slope * tau, state.t + tau, D_at(tau), u_end_guess)
+            return u_e, info_e, state_rate(s_e, H_e, u_e, jnp.cbrt(jnp.abs(jnp.linalg.det(H_e))))
+
+        (ds, dH), u_keep, u_prev_keep, info = integrator.combine(u, start, info, aux, end_rates,
+                                                                 num.warm_start_extrapolation)
+        s_new, H_new = jnp.mod(state.s + dtheta * ds, 1.0), state.H + dtheta * dH
         t_new = jnp.where(dt == dt_break, t_next, state.t + dt)
         t_new = jnp.where(dt == dt_stop, data.t_end, t_new)
         t_new = jnp.where(idle, state.t, t_new)
@@ -421,12 +423,11 @@ def _rates(opts: StepOptions, num, params: SinterParams, data: RunData, pairs: r
     return u, info, c, eps, sigma_ext, pair_coeff
 
 
-def advance(s, H, u: rp.Unknowns, dtheta, L_ref):
-    """Fractional positions and cell after moving with the rates u (per unit Theta) over dtheta."""
-    Hinv = jnp.linalg.inv(H)
-    s_new = jnp.mod(s + dtheta * (Hinv @ u.w).T, 1.0)
+def state_rate(s, H, u: rp.Unknowns, L_ref):
+    """(ds/dTheta (N,3), dH/dTheta (3,3)) of configuration (s, H) moving with the rates u (per unit
+    Theta; u.e / L_ref is the strain rate, L_ref (m) that of the solve)."""
     Lrate = upper_triangular_rate(rp.sym_from_voigt(u.e) / L_ref)
-    return s_new, H + dtheta * (Lrate @ H)
+    return (jnp.linalg.inv(H) @ u.w).T, Lrate @ H
 
 
 class GrowthMap:

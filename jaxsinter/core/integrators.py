@@ -35,9 +35,10 @@ def _line(u, u_prev, steps, extrapolation, min_steps: int):
 
 class Integrator(NamedTuple):
     """first_guess(aux, extrapolation) -> CG's first guess for the rates at the start of the step;
-    combine(u, info, aux, end_rates, extrapolation) -> (rates that move the step, rates kept as
-    aux.u, rates kept as aux.u_prev, solver report of the step), where end_rates(guess) -> (rates,
-    report) solves at the end of the Euler step taken with u."""
+    combine(u, start, info, aux, end_rates, extrapolation) -> (d(s, H)/dTheta that moves the step,
+    rates kept as aux.u, rates kept as aux.u_prev, solver report of the step), where start is
+    d(s, H)/dTheta at the start and end_rates(guess) -> (rates, report, d(s, H)/dTheta) solves at
+    the end of the Euler step taken with u."""
 
     first_guess: Callable
     combine: Callable
@@ -54,8 +55,8 @@ def _euler_first_guess(aux, extrapolation):
     return _line(aux.u, aux.u_prev, aux.steps, extrapolation, 2)
 
 
-def _euler_combine(u, info, aux, end_rates, extrapolation):
-    return u, u, aux.u, info
+def _euler_combine(u, start, info, aux, end_rates, extrapolation):
+    return start, u, aux.u, info
 
 
 def _heun_first_guess(aux, extrapolation):
@@ -64,10 +65,11 @@ def _heun_first_guess(aux, extrapolation):
     return aux.u
 
 
-def _heun_combine(u, info, aux, end_rates, extrapolation):
-    # the end's guess: the line through the last start's rates (aux.u_prev) and this one's
-    u_end, info_end = end_rates(_line(u, aux.u_prev, aux.steps, extrapolation, 1))
-    mean = jax.tree_util.tree_map(lambda a, b: 0.5 * (a + b), u, u_end)
+def _heun_combine(u, start, info, aux, end_rates, extrapolation):
+    # the end's guess: the line through the last start's rates (aux.u_prev) and this one's; the
+    # trapezoid is taken in d(s, H)/dTheta, each at its own configuration
+    u_end, info_end, end = end_rates(_line(u, aux.u_prev, aux.steps, extrapolation, 1))
+    mean = jax.tree_util.tree_map(lambda a, b: 0.5 * (a + b), start, end)
     report = type(info)(info.iterations + info_end.iterations, jnp.maximum(info.residual, info_end.residual))
     return mean, u_end, u, report
 
