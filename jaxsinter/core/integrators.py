@@ -9,7 +9,7 @@ start's rates set (the geometric and Arrhenius limits of the engine):
 * ``heun``: the mean of the rates at the start and at the end of the Euler step (explicit
   trapezoid; two solves per step, the second started from a guess of the end's rates). Second
   order on the free pair (tests/test_contact_pair.py); on the dp3D copper packing step 0.8 reaches
-  Euler's zero-step limit within 0.003 % in 3.3x less time than Euler at 0.05
+  Euler's zero-step limit (to 0.01 s of 1038.72 s) in 3.3x less time than Euler at 0.05
   (tests/test_engine_packing.py, notebooks/engine_checks/heun_step.py); on the fitter's
   polydisperse packing (rotations, neck moments) it is no cheaper than Euler at the fitter's
   accuracy (the same study), so Euler is the default. A Heun step records the iterations of
@@ -78,5 +78,5 @@ INTEGRATORS = {"euler": Integrator(_euler_first_guess, _euler_combine),
                "heun": Integrator(_heun_first_guess, _heun_combine)}
 
 # the longest step (max_delta_fraction) a run configuration accepts with each integrator: the
-# longest measured accurate (Euler: 0.27 % at 0.2; Heun: 0.003 % at 0.8, on the dp3D packing)
+# longest measured accurate (Euler: 0.27 % at 0.2; Heun: 0.001 % at 0.8, on the dp3D packing)
 MAX_DELTA_FRACTION = {"euler": 0.2, "heun": 0.8}

@@ -12,30 +12,30 @@ with ln Theta at densities 0.70 / 0.80 / 0.85 / 0.88. Writes heun_step.json next
 Measured (heun_step.json; 2-core x86_64, one core used, float64):
 
     dp3D to 0.90     steps   CG     wall   t85 (s)    t90 (s)
-    euler 0.2         640  15923   1.9 s  1035.95   1691.53
-    euler 0.1        1277  25023   3.0 s  1037.34   1693.50
-    euler 0.05       2548  34476   4.6 s  1038.03   1694.48   (the engine's default step)
-    heun  0.2         642  21694   2.9 s  1038.71   1695.45
-    heun  0.4         323  13195   1.8 s  1038.73   1695.44
-    heun  0.8         163   7418   1.4 s  1038.69   1695.41
+    euler 0.2         640  15923   2.1 s  1035.95   1691.53
+    euler 0.1        1277  25023   3.2 s  1037.34   1693.50
+    euler 0.05       2548  34476   5.1 s  1038.03   1694.48   (the engine's default step)
+    heun  0.2         641  21801   3.2 s  1038.71   1695.44
+    heun  0.4         324  13216   2.0 s  1038.74   1695.44
+    heun  0.8         163   7411   1.5 s  1038.72   1695.45
 
-Euler's first-order limit of t85 is 1038.72 s (tests/test_engine_packing.py): Heun at 0.8 lies
-0.003 % from it in 163 steps, Euler at 0.05 0.07 % in 2 548 steps, 3.3x the wall time.
+Euler's first-order limit of t85 is 1038.72 s (tests/test_engine_packing.py): Heun at 0.8 meets it
+(to 0.01 s) in 163 steps, Euler at 0.05 lies 0.07 % from it in 2 548 steps, 3.3x the wall time.
 
     fitter's regular packing   steps   CG     wall    ln Theta at 0.85
-    euler 0.2                   1135  32367   8.7 s   -51.79866
-    euler 0.1                   2238  48795  13.2 s   -51.79644
-    euler 0.05                  4489  67823  19.0 s   -51.79604
-    heun  0.2                    973  45099  15.6 s   -51.78917
-    heun  0.4                    466  31735  13.3 s   -51.79587
-    heun  0.8                    227  19441  11.8 s   -51.79870
+    euler 0.2                   1135  32367   8.8 s   -51.79866
+    euler 0.1                   2238  48795  13.3 s   -51.79644
+    euler 0.05                  4489  67823  19.9 s   -51.79604
+    heun  0.2                    962  41762  16.2 s   -51.79697
+    heun  0.4                    479  34281  13.9 s   -51.79736
+    heun  0.8                    220  17268  11.0 s   -51.79871
 
-On this polydisperse packing Heun is not the cheaper way to the fitter's accuracy: Heun at 0.8 is
-as far from Euler's first-order limit (-51.7956, from 0.1 and 0.05) as Euler at 0.2 (0.3 % in
-Theta) and costs 1.4x its wall time; at 0.4 it lies 0.02 % from it for 1.5x Euler's 0.2, and at
-0.2 it lands 0.7 % away: not second order here (not traced; contacts that form or open within a
-step make the rates jump along it, where the trapezoid's order needs them smooth). The
-fitter keeps Euler at 0.2 (fitter_step.py), and the engine's default integrator stays Euler.
+On this polydisperse packing Heun is not the cheaper way to the fitter's accuracy: at 0.8 it is as
+far from Euler's first-order limit (-51.7956, from 0.1 and 0.05) as Euler at 0.2 (0.3 % in Theta)
+and costs 1.25x its wall time, and at 0.4 and 0.2 it lies 0.17 % and 0.13 % from it: it does not
+converge as a second-order scheme here (not traced; contacts that form or open within a step make
+the rates jump along it, where the trapezoid's order needs them smooth). The fitter keeps Euler
+at 0.2 (fitter_step.py), and the engine's default integrator stays Euler.
 """
 from __future__ import annotations
 
