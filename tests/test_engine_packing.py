@@ -151,6 +151,12 @@ def small_case(cu400, cu_params):
                                                      {"hold_s": 100.0}]), StopCondition(time_s=40.0)
 
 
+# The small case's tests share their compiled chunks: cg_tol is traced data of a chunk, and the
+# rest of these options is common (a chunk of 10 steps is short enough for variants to leave the
+# batch at different chunks); every distinct chunk costs about 13 s of compilation at N = 400.
+SMALL_CASE_OPTIONS = StepOptions(rotations=False, chunk_steps=10)
+
+
 def _final_density(pk, pr, sched, stop, opts):
     return simulate(pk, pr, sched, CellControl.free(), stop, opts).observables["relative_density"][-1]
 
@@ -159,7 +165,7 @@ def _final_density(pk, pr, sched, stop, opts):
 def test_jvp_matches_central_differences(small_case, leaf):
     """Heun's JVP is checked in tests/test_engine_reverse.py (grad = JVP = central differences)."""
     pk, pr, sched, stop = small_case
-    opts = StepOptions(rotations=False, cg_tol=1e-11)
+    opts = SMALL_CASE_OPTIONS._replace(cg_tol=1e-11)
     zero = jax.tree_util.tree_map(jnp.zeros_like, pr)
     direction = zero._replace(pair=zero.pair._replace(**{leaf: jnp.ones((1, 1))}))
     tangent = jax.tree_util.tree_map(lambda x: x[None], direction)
@@ -180,9 +186,9 @@ def test_jvp_matches_central_differences(small_case, leaf):
 
 def test_vmap_over_parameter_sets_equals_loop(small_case):
     pk, pr, sched, stop = small_case
-    # a fixed number of CG iterations: batched and single CG differ in round-off, which at a
-    # tolerance would move the stopping iteration and with it the result by about the tolerance
-    opts = StepOptions(rotations=False, cg_fixed_iterations=60)
+    # converged solves (cg_tol 1e-12): batched and single CG differ in round-off, which moves the
+    # stopping iteration and with it the result by about the tolerance
+    opts = SMALL_CASE_OPTIONS._replace(cg_tol=1e-12)
     sets = [pr._replace(pair=pr.pair._replace(log_delta_ref=pr.pair.log_delta_ref + d,
                                                eta=pr.pair.eta * f)) for d, f in ((0, 1), (0.3, 2), (-0.2, 0.5), (0.1, 4))]
     # schedules of different lengths in one batch (padded by simulate_batch without new breakpoints)
@@ -204,7 +210,7 @@ def test_finished_variants_leave_the_batch(small_case):
     pk, pr, sched, _ = small_case
     # converged solves (cg_tol 1e-12): a fixed, unconverged iteration count amplifies the
     # last-bit differences between batch sizes (XLA does not evaluate them bitwise alike)
-    opts = StepOptions(rotations=False, cg_tol=1e-12, chunk_steps=10)
+    opts = SMALL_CASE_OPTIONS._replace(cg_tol=1e-12)
     stops = [StopCondition(time_s=4.0), StopCondition(time_s=15.0), StopCondition(time_s=15.0),
              StopCondition(time_s=2.0)]
     sets = [pr._replace(pair=pr.pair._replace(eta=pr.pair.eta * f)) for f in (1.0, 2.0, 0.5, 4.0)]
