@@ -266,7 +266,7 @@ def make_step(opts: StepOptions):
 
         u, info, c, eps, sigma_ext, pair_coeff = rates_at(state.s, state.H, T, state.t, D_ref,
                                                           integrator.first_guess(aux, num.warm_start_extrapolation))
-        L_ref = jnp.cbrt(volume)
+        L_ref = reference_length(state.H)
         n_active = jnp.sum(c.active)
         floor_radius = step_floor_radius(c, data.radii, opts.packing_floor)
         # Arrhenius, breakpoint and end-time limits (in time; they do not depend on the rates)
@@ -325,17 +325,17 @@ def make_step(opts: StepOptions):
 
         tau = jnp.where(jnp.isfinite(dt), dt, 0.0)  # the step's duration (s), 0 on an idle step
 
-        start = state_rate(state.s, state.H, u, L_ref)
+        start = state_rate(state.H, u)
 
         def end_rates(u_end_guess):
             """The rates at the end of this step taken with u (Heun's corrector), and d(s, H)/dTheta there."""
-            s_e, H_e = jnp.mod(state.s + dtheta * start[0], 1.0), state.H + dtheta * start[1]
+            s_e, H_e = moved(state.s, state.H, start, dtheta)
             u_e, info_e, *_ = rates_at(s_e, H_e, T + slope * tau, state.t + tau, D_at(tau), u_end_guess)
-            return u_e, info_e, state_rate(s_e, H_e, u_e, jnp.cbrt(jnp.abs(jnp.linalg.det(H_e))))
+            return u_e, info_e, state_rate(H_e, u_e)
 
-        (ds, dH), u_keep, u_prev_keep, info = integrator.combine(u, start, info, aux, end_rates,
-                                                                 num.warm_start_extrapolation)
-        s_new, H_new = jnp.mod(state.s + dtheta * ds, 1.0), state.H + dtheta * dH
+        rate, u_keep, u_prev_keep, info = integrator.combine(u, start, info, aux, end_rates,
+                                                             num.warm_start_extrapolation)
+        s_new, H_new = moved(state.s, state.H, rate, dtheta)
         t_new = jnp.where(dt == dt_break, t_next, state.t + dt)
         t_new = jnp.where(dt == dt_stop, data.t_end, t_new)
         t_new = jnp.where(idle, state.t, t_new)
@@ -404,7 +404,7 @@ def _rates(opts: StepOptions, num, params: SinterParams, data: RunData, pairs: r
     c = rp.build_contacts(s, H, data.radii, pairs.idx, data.materials, pair_coeff,
                           opts.rotations and opts.neck_bending)
     volume = jnp.abs(jnp.linalg.det(H))
-    L_ref = jnp.cbrt(volume)
+    L_ref = reference_length(H)
     eps = rp.regularisation(c, N, num.regularisation)
     sigma_ext = data.sigma_ext
     if data.gas_closure_pressure is not None:  # closed-pore gas: a tension on the free diagonal
@@ -423,11 +423,22 @@ def _rates(opts: StepOptions, num, params: SinterParams, data: RunData, pairs: r
     return u, info, c, eps, sigma_ext, pair_coeff
 
 
-def state_rate(s, H, u: rp.Unknowns, L_ref):
-    """(ds/dTheta (N,3), dH/dTheta (3,3)) of configuration (s, H) moving with the rates u (per unit
-    Theta; u.e / L_ref is the strain rate, L_ref (m) that of the solve)."""
-    Lrate = upper_triangular_rate(rp.sym_from_voigt(u.e) / L_ref)
+def reference_length(H):
+    """The rate problem's length scale L_ref (m): the cube root of the cell volume |det H| (m^3)."""
+    return jnp.cbrt(jnp.abs(jnp.linalg.det(H)))
+
+
+def state_rate(H, u: rp.Unknowns):
+    """(ds/dTheta (N,3), dH/dTheta (3,3)) of a configuration with cell H (m) moving with the rates u
+    solved there (per unit Theta; u.e / L_ref is the strain rate, L_ref = reference_length(H))."""
+    Lrate = upper_triangular_rate(rp.sym_from_voigt(u.e) / reference_length(H))
     return (jnp.linalg.inv(H) @ u.w).T, Lrate @ H
+
+
+def moved(s, H, rate, dtheta):
+    """Fractional positions and cell (m) after moving with rate = (ds, dH)/dTheta over dtheta."""
+    ds, dH = rate
+    return jnp.mod(s + dtheta * ds, 1.0), H + dtheta * dH
 
 
 class GrowthMap:
