@@ -30,7 +30,8 @@ Layers (each imports only those below it; checked by import-linter, pyproject.to
   run          host driver (``simulate``, ``simulate_batch``), run health
   core         contact law, rate problem, time step, parameters, schedules, packings, size distributions
   errors       the exceptions every layer raises (beside it: jax_md_modules, which loads jax-md's
-               submodules without its package __init__)
+               submodules without its package __init__, and xla_flags, which caps XLA:CPU's
+               instruction set at AVX2 so that every x86-64 CPU computes the same bits)
 """
 # Double precision before any array exists, because the physics is wrong in float32:
 # Delta_b = Omega delta_b D_0b exp(-Q_b/R_g T) / (k_B T) passes through Omega delta_b D_0b = 6e-44
@@ -41,6 +42,10 @@ Layers (each imports only those below it; checked by import-linter, pyproject.to
 import jax
 
 jax.config.update("jax_enable_x64", True)
+
+from . import xla_flags as _xla_flags  # noqa: E402
+
+_xla_flags.cap_cpu_isa()  # before jax's CPU backend starts: the same compiled code on every x86-64 CPU
 
 from . import jax_md_modules as _jax_md_modules  # noqa: E402
 

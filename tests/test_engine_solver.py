@@ -222,18 +222,18 @@ def test_bad_coarse_bins_name_the_option(bins):
 def test_extrapolated_warm_start_takes_fewer_iterations_as_accurately():
     """CG's first guess extrapolated from the last two steps (the default) against the last step's
     rates (warm_start_extrapolation 0), three packings of one copper powder to density 0.68 at the
-    default cg_tol: the extrapolated runs take under 0.85 of the iterations (measured 0.60 - 0.77
+    default cg_tol: the extrapolated runs take under 0.85 of the iterations (measured 0.60 - 0.79
     on seeds 31-35; 0.71 on the dp3D packing), and neither start costs accuracy. The reference is
     the path at half the step solved to 1e-10; the run at the default step solved to 1e-10 is off
-    it by the step's own error (measured 2e-3 - 8e-3 in the time to a density), and a run at the
+    it by the step's own error (measured 4e-3 - 1.3e-2 in the time to a density), and a run at the
     default tolerance must stay within twice that: its solve may move the path by no more than the
-    step does (triangle inequality). The paths at the default tolerance are not the converged one
-    to within the tolerance: a contact that touches at the end of a step in one run touches one step
-    later in the other, and its young neck then moves the path (seed 33: 3.6e-3 from the converged
-    path with the extrapolated start, 1.6e-4 with the last step's, 2.2e-3 at half the step; seeds
-    34, 35: 3e-4 and 2.5e-4 extrapolated, 1e-5 and 7e-7 last; seeds 31, 32: 1e-7 - 2e-7). Measured
-    on the CPU of 2026-12-24; which seed meets such an event depends on the last bits of the
-    arithmetic, so the bound is set by the physics of the step, not by the seeds."""
+    step does (triangle inequality). The paths at the default tolerance need not be the converged
+    one to within the tolerance: a contact that touches at the end of a step in one run may touch
+    one step later in the other, and its young neck then moves the path. Seeds 31-35 as packed
+    here (XLA capped at AVX2) take the converged run's steps exactly; packed and run with
+    AVX-512 code (jaxsinter/xla_flags.py) seed 33 met such a contact: 769 steps extrapolated
+    against 788 converged, 3.6e-3 from the converged path, 3.1e-3 from the half-step path
+    against the converged run's 2.2e-3."""
     from jaxsinter.core.schedule import isothermal
     from jaxsinter.core.size_distribution import SizeDistribution
     from jaxsinter.packing.generate import generate_packing
