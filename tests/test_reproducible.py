@@ -37,7 +37,9 @@ def test_importing_jaxsinter_caps_the_instruction_set_of_this_process():
 
 FILM = ROOT / "notebooks" / "mlcc_results" / "L20_r50_r5.h5"
 REPACK = """
+import os
 import sys
+os.sched_setaffinity(0, {int(sys.argv[2])})  # before jax starts its thread pools
 import numpy as np
 from jaxsinter.mlcc.model import make_film
 from jaxsinter.mlcc.sweep_file import stored_packings
@@ -56,9 +58,9 @@ def test_the_stored_20um_film_packs_again_to_the_same_positions():
     radii are drawn by numpy on the host, whose own SIMD kernels may differ by an ulp or two
     (measured 4.4e-16 relative). One core, because XLA's YNNPACK fusions split reductions by the
     thread pool (a film packed on two cores differs)."""
-    one_core = {min(os.sched_getaffinity(0))}
-    r = subprocess.run([sys.executable, "-c", REPACK, str(FILM)], capture_output=True, text=True, cwd=ROOT,
-                       preexec_fn=lambda: os.sched_setaffinity(0, one_core), timeout=600)
+    core = min(os.sched_getaffinity(0))
+    r = subprocess.run([sys.executable, "-c", REPACK, str(FILM), str(core)], capture_output=True, text=True,
+                       cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     same, radii, positions = r.stdout.split()
     assert same == "1", f"positions differ by up to {positions} m"
