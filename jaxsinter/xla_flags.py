@@ -9,9 +9,13 @@ porous prediction of tests/test_fitting_representative.py had RMS 0.0042 instead
 0.004); the size-ratio-8 copper powder of tests/test_size_ratio.py took 1 548 steps to density
 0.70 instead of at most twice the monodisperse 695. With the instruction set capped at AVX2 (every x86-64 CPU
 since 2013 has it) the same CPU packed that film to the stored positions bit for bit
-(``tests/test_reproducible.py``), and ran the engine no slower: 4.16 / 4.41 against 4.65 / 5.19 µs
-per particle-step at N = 3 200 (bench row (b), one core, capped and native alternated over both
-cores).
+(``tests/test_reproducible.py``). What it costs there, bench row (b) (``cost_rows``, the dp3D
+packing tiled, float64): nothing at N = 3 200 on one core (capped 4.41 / 4.16 µs per
+particle-step against native 5.19 / 4.65, run side by side with the cores swapped), but at
+N = 25 600 on two cores the capped code took 7.40 / 7.08 µs against 6.28 / 5.76 native (runs
+alternated in one session): about 1.2x. A user who wants the host's own instructions sets a cap
+of their own (``XLA_FLAGS=--xla_cpu_max_isa=AVX512``), and gives up bitwise agreement with other
+CPUs.
 
 The cap is set in ``XLA_FLAGS`` when jaxsinter is imported, before jax's CPU backend starts (jax
 reads the flags then). A cap the user set (any ``--xla_cpu_max_isa``) is kept. Where the backend
