@@ -18,7 +18,8 @@ def machine() -> dict:
     import jax
 
     return {"platform": platform.platform(), "cpu_count": os.cpu_count(), "jax": jax.__version__,
-            "devices": [str(d) for d in jax.devices()], "python": sys.version.split()[0]}
+            "devices": [str(d) for d in jax.devices()], "python": sys.version.split()[0],
+            "xla_flags": os.environ.get("XLA_FLAGS", "")}  # the instruction-set cap (jaxsinter.xla_flags) among them
 
 
 def main(argv=None) -> int:
