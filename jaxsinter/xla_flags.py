@@ -34,6 +34,11 @@ import warnings
 MAX_ISA_FLAG = "--xla_cpu_max_isa=AVX2"
 
 
+def is_x86_64(machine: str | None = None) -> bool:
+    """True on an x86-64 CPU (``platform.machine()`` unless ``machine`` is given)."""
+    return (machine or platform.machine()).lower() in ("x86_64", "amd64")
+
+
 def _backend_started() -> bool:
     from jax._src import xla_bridge
 
@@ -43,7 +48,7 @@ def _backend_started() -> bool:
 def cap_cpu_isa(environ=os.environ, machine: str | None = None, backend_started=_backend_started) -> bool:
     """Add ``MAX_ISA_FLAG`` to ``environ["XLA_FLAGS"]`` on x86-64 unless a cap is set already;
     True where it was added."""
-    if (machine or platform.machine()).lower() not in ("x86_64", "amd64"):
+    if not is_x86_64(machine):
         return False
     flags = environ.get("XLA_FLAGS", "")
     if "xla_cpu_max_isa" in flags:

@@ -1,7 +1,6 @@
 """One input, one result on every x86-64 CPU: XLA:CPU's instruction set is capped at AVX2 when
 jaxsinter is imported (jaxsinter/xla_flags.py says why)."""
 import os
-import platform
 import subprocess
 import sys
 from pathlib import Path
@@ -12,7 +11,7 @@ import pytest
 from jaxsinter import xla_flags
 
 ROOT = Path(__file__).resolve().parents[1]
-X86 = platform.machine().lower() in ("x86_64", "amd64")
+X86 = xla_flags.is_x86_64()
 
 
 def test_the_cap_is_added_once_a_users_cap_is_kept_and_other_cpus_are_left_alone():
@@ -35,16 +34,19 @@ def test_importing_jaxsinter_caps_the_instruction_set_of_this_process():
     assert "xla_cpu_max_isa" in os.environ.get("XLA_FLAGS", "")
 
 
-FILM = ROOT / "notebooks" / "mlcc_results" / "L20_r50_r5.h5"
+STUDY = ROOT / "notebooks" / "mlcc_results"
+# the study's first variant packed as `jaxsinter sweep L20.toml --vary heating_rate=50,5 --seeds 3`
+# packed it (seeds equalised to the smallest film's count, which the file holds)
 REPACK = """
 import os
 import sys
 os.sched_setaffinity(0, {int(sys.argv[2])})  # before jax starts its thread pools
 import numpy as np
-from jaxsinter.mlcc.model import make_film
+from jaxsinter.mlcc import sweep
 from jaxsinter.mlcc.sweep_file import stored_packings
-ref = stored_packings(sys.argv[1], 6)[0]
-pk = make_film(seed=0, ni_thickness_diameters=3.0, lateral_size_um=20.0, relative_density=0.6, n_target=ref.n)
+variants = sweep.build_variants(sweep.load_config(sys.argv[1] + "/L20.toml"), sweep.parse_vary(["heating_rate=50,5"]), 3)
+ref = stored_packings(sys.argv[1] + "/L20_r50_r5.h5", len(variants))[0]
+pk = sweep.make_packing(variants[0].config, n_target=ref.n)
 print(int(np.array_equal(pk.positions_m, ref.positions_m)), np.abs(pk.radii_m / ref.radii_m - 1).max(),
       np.abs(pk.positions_m - ref.positions_m).max())
 """
@@ -59,7 +61,7 @@ def test_the_stored_20um_film_packs_again_to_the_same_positions():
     (measured 4.4e-16 relative). One core, because XLA's YNNPACK fusions split reductions by the
     thread pool (a film packed on two cores differs)."""
     core = min(os.sched_getaffinity(0))
-    r = subprocess.run([sys.executable, "-c", REPACK, str(FILM), str(core)], capture_output=True, text=True,
+    r = subprocess.run([sys.executable, "-c", REPACK, str(STUDY), str(core)], capture_output=True, text=True,
                        cwd=ROOT, timeout=600)
     assert r.returncode == 0, r.stderr[-2000:]
     same, radii, positions = r.stdout.split()
